@@ -1,0 +1,52 @@
+# One entry point for learners, instructors, maintainers and CI. See README.md.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+# Builds, tests and grading stay quiet: no progress bars (rlcourse.core.show_progress).
+export RLCOURSE_PROGRESS := 0
+# Small MLPs on two cores: one BLAS thread per process is faster and keeps parallel jobs fair.
+export OMP_NUM_THREADS := 1
+
+ASSIGNMENTS := $(notdir $(wildcard solutions/*))
+
+.PHONY: book test lint exercises lock bench clean
+
+# The virtual environment, installed from the project's own files and rebuilt when they change.
+$(BIN)/.installed: pyproject.toml requirements.lock
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -c requirements.lock -e '.[dev]'
+	touch $@
+
+# Execute every chapter (cached in book/_build/.jupyter_cache) and build the HTML book.
+# -W turns warnings (a failing cell, a broken reference) into a failed build.
+book: $(BIN)/.installed
+	$(BIN)/jupyter-book build book --warningiserror --keep-going --quiet
+	@echo "The book is built: open $(CURDIR)/book/_build/html/index.html"
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check rlcourse tests book/_ext
+
+# Every check: lint, the executed book, then pytest (units, autograder round trip, browser).
+# pytest's exit 5 means it collected no test at all, which here always means something broke.
+test: $(BIN)/.installed lint book
+	$(BIN)/pytest -n 2 --dist loadgroup -q; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the test suite is missing"; fi; \
+	exit $$rc
+
+# Regenerate every learner release in exercises/ from its nbgrader source in solutions/.
+exercises: $(BIN)/.installed
+	for a in $(ASSIGNMENTS); do \
+	  $(BIN)/nbgrader generate_assignment $$a --force --quiet \
+	    --CourseDirectory.db_url=sqlite:///$$(mktemp -u /tmp/rlcourse-gb-XXXX).db || exit 1; \
+	done
+
+# Re-resolve the pinned versions from pyproject.toml in a throwaway venv.
+lock:
+	rm -rf /tmp/rlcourse-lock && $(PYTHON) -m venv /tmp/rlcourse-lock
+	/tmp/rlcourse-lock/bin/pip install --quiet -e '.[dev]'
+	/tmp/rlcourse-lock/bin/pip freeze --exclude-editable > requirements.lock
+
+clean:
+	rm -rf book/_build

@@ -1,0 +1,3 @@
+format: jb-book
+root: intro
+chapters:

@@ -1,0 +1,197 @@
+"""``rlcourse check NOTEBOOK``: grade a learner's notebook exactly as the instructor's autograder would.
+
+The learner's file is only read. A temporary nbgrader course directory gets the instructor's
+source (``solutions/<assignment>/``, hidden tests included) and a copy of the notebook as the
+submission of a student ``self``; then the real ``nbgrader generate_assignment``, ``autograde``
+and ``generate_feedback`` run there. The score comes from that course's gradebook, so it is the
+instructor's score by construction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import nbformat
+
+STUDENT = "self"
+
+
+class CheckError(Exception):
+    """The notebook can't be graded; the message says why in plain words."""
+
+
+@dataclass
+class TestRow:
+    grade_id: str
+    score: float
+    max_score: float
+    message: str
+
+    @property
+    def passed(self) -> bool:
+        return self.score >= self.max_score
+
+
+@dataclass
+class Report:
+    assignment: str
+    rows: list[TestRow]
+    feedback: Path
+
+    @property
+    def score(self) -> float:
+        return sum(r.score for r in self.rows)
+
+    @property
+    def max_score(self) -> float:
+        return sum(r.max_score for r in self.rows)
+
+
+def course_root() -> Path:
+    """The course directory: the repository that holds this package, ``nbgrader_config.py``
+    and ``solutions/``."""
+    root = Path(__file__).resolve().parent.parent
+    if not (root / "nbgrader_config.py").is_file() or not (root / "solutions").is_dir():
+        raise CheckError(f"no course directory at {root}: rlcourse check needs the repository "
+                         "(nbgrader_config.py and solutions/), installed with `pip install -e .`")
+    return root
+
+
+def read_notebook(path: Path) -> nbformat.NotebookNode:
+    """The notebook at ``path``, or a :class:`CheckError` naming what is wrong with the file."""
+    if not path.is_file():
+        raise CheckError(f"{path}: no such file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise CheckError(f"{path}: not a notebook (the file is not UTF-8 text)") from None
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise CheckError(f"{path}: not a notebook — the JSON is broken at line {error.lineno}, "
+                         f"column {error.colno} ({error.msg}); the file may be truncated. "
+                         "Re-download the exercise and copy your solutions into it.") from None
+    try:
+        return nbformat.from_dict(raw) if raw.get("nbformat", 0) >= 4 else nbformat.reads(
+            text, as_version=4)
+    except Exception as error:
+        raise CheckError(f"{path}: not a valid notebook ({error})") from None
+
+
+def grade_ids(nb: nbformat.NotebookNode) -> set[str]:
+    return {cell.metadata["nbgrader"]["grade_id"] for cell in nb.cells
+            if cell.metadata.get("nbgrader", {}).get("grade_id")}
+
+
+def find_assignment(nb: nbformat.NotebookNode, path: Path, root: Path) -> str:
+    """The assignment a notebook belongs to: the one whose graded cells it carries."""
+    ids = grade_ids(nb)
+    if not ids:
+        raise CheckError(f"{path}: this notebook has no nbgrader cells — is it an exercise "
+                         "notebook from exercises/?")
+    overlap = {}
+    for source in sorted(root.glob("solutions/*/*.ipynb")):
+        overlap[source.parent.name] = len(ids & grade_ids(read_notebook(source)))
+    best = max(overlap, key=overlap.get, default=None)
+    if best is None or overlap[best] == 0:
+        raise CheckError(f"{path}: its graded cells match no assignment in {root / 'solutions'}")
+    return best
+
+
+def _nbgrader(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+    env = dict(os.environ, RLCOURSE_PROGRESS="0")
+    command = [sys.executable, "-m", "nbgrader", *args]
+    try:
+        return subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True,
+                              timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise CheckError(f"nbgrader {args[0]} did not finish within {timeout:g} s") from None
+
+
+def _cell_message(cell: nbformat.NotebookNode) -> str:
+    """Why a test cell failed, from its outputs: the error, or the stderr nbgrader penalises."""
+    for output in cell.get("outputs", []):
+        if output.output_type == "error":
+            return f"{output.ename}: {output.evalue}"
+    for output in cell.get("outputs", []):
+        if output.output_type == "stream" and output.name == "stderr":
+            return "the cell printed to stderr (nbgrader fails it): " + output.text.strip()[:300]
+    return ""
+
+
+def grade(notebook: Path, workdir: Path, timeout: float = 600) -> Report:
+    """Grade a copy of ``notebook`` in a fresh course directory under ``workdir``."""
+    root = course_root()
+    nb = read_notebook(notebook)
+    assignment = find_assignment(nb, notebook, root)
+    course = workdir / "course"
+    shutil.copytree(root / "solutions" / assignment, course / "solutions" / assignment)
+    shutil.copy(root / "nbgrader_config.py", course / "nbgrader_config.py")
+
+    done = _nbgrader(["generate_assignment", assignment, "--force"], course, timeout)
+    if done.returncode != 0:
+        raise CheckError(f"could not prepare the assignment {assignment}:\n{done.stderr[-2000:]}")
+    submitted = course / "submitted" / STUDENT / assignment
+    submitted.mkdir(parents=True)
+    shutil.copy(notebook, submitted / f"{assignment}.ipynb")
+
+    done = _nbgrader(["autograde", assignment, "--student", STUDENT, "--force"], course, timeout)
+    if done.returncode != 0:
+        raise CheckError(f"nbgrader autograde failed on {notebook}:\n{done.stderr[-2000:]}")
+    _nbgrader(["generate_feedback", assignment, "--student", STUDENT, "--force"], course, timeout)
+
+    from nbgrader.api import Gradebook
+
+    autograded = read_notebook(course / "autograded" / STUDENT / assignment / f"{assignment}.ipynb")
+    cells = {c.metadata["nbgrader"]["grade_id"]: c for c in autograded.cells
+             if c.metadata.get("nbgrader", {}).get("grade")}
+    with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
+        submission = gradebook.find_submission_notebook(assignment, assignment, STUDENT)
+        rows = [TestRow(g.name, float(g.score), float(g.max_score),
+                        _cell_message(cells[g.name]) if g.name in cells else "cell missing")
+                for g in sorted(submission.grades, key=lambda g: list(cells).index(g.name)
+                                if g.name in cells else len(cells))]
+    feedback = course / "feedback" / STUDENT / assignment / f"{assignment}.html"
+    return Report(assignment, rows, feedback)
+
+
+def print_report(report: Report) -> None:
+    width = max(len(r.grade_id) for r in report.rows)
+    print(f"{'test':<{width}}  points      result  message")
+    for r in report.rows:
+        verdict = "pass" if r.passed else "FAIL"
+        first, *rest = (r.message or "").splitlines() or [""]
+        print(f"{r.grade_id:<{width}}  {r.score:>4g} / {r.max_score:<4g}  {verdict:<6}  {first}")
+        for line in rest[:8]:
+            print(f"{'':<{width}}  {'':11}  {'':6}  {line}")
+    print(f"{'total':<{width}}  {report.score:>4g} / {report.max_score:<4g}")
+    print(f"feedback: {report.feedback}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="rlcourse", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    check = sub.add_parser("check", help="grade a notebook as the autograder would")
+    check.add_argument("notebook", type=Path)
+    args = parser.parse_args(argv)
+
+    workdir = Path(tempfile.mkdtemp(prefix="rlcourse-check-"))
+    try:
+        report = grade(args.notebook.resolve(), workdir)
+    except CheckError as error:
+        print(f"rlcourse check: {error}", file=sys.stderr)
+        return 2
+    print_report(report)
+    return 0 if report.score == report.max_score else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,16 @@
+"""The course's own Gymnasium environments, registered on import of ``rlcourse``."""
+
+import gymnasium as gym
+
+# Sutton & Barto, Example 6.7: the MDP that shows Q-learning's maximization bias.
+gym.register(
+    id="MaximizationBias-v0",
+    entry_point="rlcourse.envs.maximization_bias:MaximizationBiasEnv",
+)
+
+# A planar two-link pymunk arm reaching a random target: the course's continuous-control task.
+gym.register(
+    id="ArmReach-v0",
+    entry_point="rlcourse.envs.arm_reach:ArmReachEnv",
+    max_episode_steps=None,  # the env truncates itself at its fixed horizon
+)

@@ -1,0 +1,223 @@
+"""Helpers the exercises' test cells use to check a learner's function and explain a mismatch.
+
+A failing check raises :class:`GradingError` (an ``AssertionError``) whose message says, in plain
+words, what was called, what was expected, what came back and — where a known wrong variant
+reproduces the learner's answer — which misconception that is. Nothing here prints: nbgrader
+shows the message of the error that fails a test cell.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+Variants = Mapping[str, Callable[..., Any]]
+
+
+class GradingError(AssertionError):
+    """A learner's answer is wrong; the message says how."""
+
+
+def describe(value: Any, limit: int = 6) -> str:
+    """A short, readable rendering of a value for a failure message."""
+    if isinstance(value, torch.Tensor):
+        flat = value.detach().flatten().tolist()
+        shown = ", ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in flat[:limit])
+        more = ", …" if len(flat) > limit else ""
+        grad = ", requires_grad=True" if value.requires_grad else ""
+        return (
+            f"tensor([{shown}{more}], shape={tuple(value.shape)}, dtype={value.dtype}{grad})"
+        )
+    if isinstance(value, np.ndarray):
+        flat = value.flatten().tolist()
+        shown = ", ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in flat[:limit])
+        more = ", …" if len(flat) > limit else ""
+        return f"array([{shown}{more}], shape={value.shape}, dtype={value.dtype})"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}={describe(v, limit)}" for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)) and len(value) > limit:
+        return f"{type(value).__name__} of {len(value)} items: {describe(list(value[:limit]))}…"
+    if isinstance(value, torch.nn.Module):
+        return f"<{type(value).__name__}>"
+    return repr(value)
+
+
+def failure(what: str, problem: str, *, inputs: Mapping[str, Any] | None = None,
+            expected: Any = None, got: Any = None, hint: str | None = None) -> GradingError:
+    """Build the error a test cell raises: what was checked, the problem, inputs, expected, got, hint."""
+    lines = [f"{what}: {problem}"]
+    if inputs:
+        lines.append("  inputs:   " + ", ".join(f"{k}={describe(v)}" for k, v in inputs.items()))
+    if expected is not None:
+        lines.append(f"  expected: {describe(expected)}")
+    if got is not None:
+        lines.append(f"  got:      {describe(got)}")
+    if hint:
+        lines.append(f"  hint:     {hint}")
+    return GradingError("\n".join(lines))
+
+
+def _as_array(value: Any) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().numpy()
+    return np.asarray(value)
+
+
+def _is_finite(value: Any) -> bool:
+    try:
+        return bool(np.all(np.isfinite(_as_array(value).astype(float))))
+    except (TypeError, ValueError):
+        return True
+
+
+def same_value(got: Any, expected: Any, atol: float = 1e-5, rtol: float = 1e-5) -> bool:
+    """True when ``got`` and ``expected`` have the same shape and close values."""
+    try:
+        g, e = _as_array(got).astype(float), _as_array(expected).astype(float)
+    except (TypeError, ValueError):
+        return got == expected
+    return g.shape == e.shape and bool(np.allclose(g, e, atol=atol, rtol=rtol, equal_nan=False))
+
+
+def diagnose(got: Any, inputs: Mapping[str, Any], variants: Variants | None,
+             atol: float = 1e-5, rtol: float = 1e-5) -> str | None:
+    """The name of the first known wrong variant that reproduces ``got`` on ``inputs``, if any."""
+    for name, variant in (variants or {}).items():
+        try:
+            if same_value(got, variant(**_clone(inputs)), atol, rtol):
+                return name
+        except Exception:  # a variant that does not apply to these inputs says nothing
+            continue
+    return None
+
+
+def check_close(got: Any, expected: Any, *, what: str, inputs: Mapping[str, Any] | None = None,
+                variants: Variants | None = None, hint: str | None = None,
+                atol: float = 1e-5, rtol: float = 1e-5, check_dtype: bool = True) -> None:
+    """Raise a :class:`GradingError` unless ``got`` matches ``expected`` in type, shape, dtype, value.
+
+    ``variants`` maps a misconception ("you bootstrapped from a terminal state") to a function
+    that computes that wrong answer from the same ``inputs``; the first one that reproduces
+    ``got`` becomes the hint.
+    """
+    inputs = inputs or {}
+    if got is None:
+        raise failure(what, "returned None — did you forget `return`?", inputs=inputs,
+                      expected=expected)
+    if isinstance(expected, torch.Tensor) and not isinstance(got, torch.Tensor):
+        raise failure(what, f"returned a {type(got).__name__}, expected a torch.Tensor",
+                      inputs=inputs, expected=expected, got=got,
+                      hint="keep the computation in torch so gradients can flow")
+    if isinstance(expected, (torch.Tensor, np.ndarray)):
+        g_shape, e_shape = tuple(_as_array(got).shape), tuple(_as_array(expected).shape)
+        if g_shape != e_shape:
+            raise failure(what, f"wrong shape {g_shape}, expected {e_shape}", inputs=inputs,
+                          expected=expected, got=got,
+                          hint=diagnose(got, inputs, variants, atol, rtol)
+                          or hint or "check which axis you reduced over, and keep the batch axis")
+        if check_dtype and isinstance(expected, torch.Tensor) and got.dtype != expected.dtype:
+            raise failure(what, f"wrong dtype {got.dtype}, expected {expected.dtype}",
+                          inputs=inputs, expected=expected, got=got,
+                          hint="a Python float or an integer tensor slipped into the computation")
+    if not _is_finite(got) and _is_finite(expected):
+        raise failure(what, "returned NaN or inf", inputs=inputs, expected=expected, got=got,
+                      hint=diagnose(got, inputs, variants, atol, rtol)
+                      or "look for a log of 0, a division by zero or an overflowing exp")
+    if not same_value(got, expected, atol, rtol):
+        raise failure(what, "wrong value", inputs=inputs, expected=expected, got=got,
+                      hint=diagnose(got, inputs, variants, atol, rtol) or hint)
+
+
+def _clone(inputs: Mapping[str, Any]) -> dict[str, Any]:
+    """Copies of tensors and arrays, so a function that writes into its inputs can't spoil a case."""
+    out = {}
+    for k, v in inputs.items():
+        if isinstance(v, torch.Tensor):
+            out[k] = v.detach().clone().requires_grad_(v.requires_grad)
+        elif isinstance(v, np.ndarray):
+            out[k] = v.copy()
+        else:
+            out[k] = v
+    return out
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float, what: str) -> Iterator[None]:
+    """Raise a :class:`GradingError` if the block runs longer than ``seconds`` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread() or seconds <= 0:
+        yield
+        return
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        raise failure(what, f"did not finish within {seconds:g} s",
+                      hint="look for a loop whose condition never becomes false")
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def call(fn: Callable[..., Any], inputs: Mapping[str, Any], *, what: str,
+         seconds: float = 10.0) -> Any:
+    """Call a learner's ``fn(**inputs)`` on copies of the inputs; explain it if it raises or hangs."""
+    if not callable(fn):
+        raise failure(what, f"is not a function (it is a {type(fn).__name__})")
+    try:
+        with time_limit(seconds, what):
+            return fn(**_clone(inputs))
+    except GradingError:
+        raise
+    except NotImplementedError:
+        raise failure(what, "is not implemented yet (it raised NotImplementedError)",
+                      hint="replace `raise NotImplementedError()` with your solution") from None
+    except Exception as error:  # the learner's code failed: say how, on which inputs
+        raise failure(what, f"raised {type(error).__name__}: {error}", inputs=inputs) from None
+
+
+def compare_to_reference(learner: Callable[..., Any], reference: Callable[..., Any],
+                         cases: Iterable[Mapping[str, Any]], *, what: str,
+                         variants: Variants | None = None, hint: str | None = None,
+                         atol: float = 1e-5, rtol: float = 1e-5, check_dtype: bool = True,
+                         seconds: float = 10.0) -> int:
+    """Check ``learner(**case) == reference(**case)`` on every case; return how many were checked."""
+    n = 0
+    for case in cases:
+        got = call(learner, case, what=what, seconds=seconds)
+        expected = reference(**_clone(case))
+        check_close(got, expected, what=what, inputs=case, variants=variants, hint=hint,
+                    atol=atol, rtol=rtol, check_dtype=check_dtype)
+        n += 1
+    return n
+
+
+def check_true(condition: bool, what: str, problem: str, hint: str | None = None,
+               **details: Any) -> None:
+    """Raise a :class:`GradingError` with ``problem`` unless ``condition`` holds."""
+    if not condition:
+        raise failure(what, problem, inputs=details or None, hint=hint)
+
+
+def check_learned(returns: Iterable[float], threshold: float, *, what: str,
+                  hint: str | None = None) -> float:
+    """Check that the mean of ``returns`` reaches ``threshold``; return the mean."""
+    values = [float(r) for r in returns]
+    mean = float(np.mean(values)) if values else -math.inf
+    if not math.isfinite(mean) or mean < threshold:
+        raise failure(what, f"the agent trained with your code reached a mean return of "
+                      f"{mean:.1f}, below the threshold {threshold:g}",
+                      hint=hint or "your function passes the small cases but not in training: "
+                      "check batches with several episodes and the edge cases above")
+    return mean

@@ -1,0 +1,25 @@
+"""Shared test setup: quiet training runs, and the built book for the browser checks."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("RLCOURSE_PROGRESS", "0")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def book_html() -> Path:
+    """The executed HTML book; built here (cached) if `make book` has not built it yet."""
+    html = ROOT / "book" / "_build" / "html"
+    if not (html / "index.html").is_file():
+        done = subprocess.run(
+            [Path(sys.executable).parent / "jupyter-book", "build", str(ROOT / "book"),
+             "--warningiserror", "--keep-going", "--quiet"],
+            capture_output=True, text=True)
+        assert done.returncode == 0, f"the book did not build:\n{done.stdout[-3000:]}"
+    return html

@@ -1,0 +1,110 @@
+"""The autograder round trip of every assignment, with the real nbgrader and a real gradebook.
+
+In a temporary copy of the course: regenerating the release must reproduce the committed
+``exercises/`` (stale exercises fail); the solution notebook, submitted as a student, autogrades to
+full marks; the untouched release autogrades to 0, every test cell failing cleanly (the learner's
+``NotImplementedError``, not a crash or a timeout); and ``rlcourse check`` gives the instructor's
+score for both.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbgrader.api import Gradebook
+
+from rlcourse import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+ASSIGNMENTS = sorted(p.parent.name for p in ROOT.glob("solutions/*/*.ipynb"))
+STUDENTS = {"solution": "solutions", "blank": "exercises"}  # student id -> where its notebook is
+
+
+def nbgrader(*args: str, cwd: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "nbgrader", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, f"nbgrader {' '.join(args)} failed:\n{done.stderr[-3000:]}"
+
+
+def notebook_json(path: Path) -> dict:
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+@pytest.fixture(scope="module")
+def graded(request, tmp_path_factory) -> dict:
+    """A course copy in which both students' notebooks of one assignment were autograded."""
+    assignment = request.param
+    course = tmp_path_factory.mktemp(f"course-{assignment}")
+    shutil.copy(ROOT / "nbgrader_config.py", course)
+    shutil.copytree(ROOT / "solutions" / assignment, course / "solutions" / assignment)
+    nbgrader("generate_assignment", assignment, "--force", cwd=course)
+    for student, folder in STUDENTS.items():
+        target = course / "submitted" / student / assignment
+        target.mkdir(parents=True)
+        shutil.copy(ROOT / folder / assignment / f"{assignment}.ipynb", target)
+    nbgrader("autograde", assignment, "--force", cwd=course)
+    scores = {}
+    with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
+        for student in STUDENTS:
+            submission = gradebook.find_submission(assignment, student)
+            scores[student] = (submission.score, submission.max_score)
+    return {"assignment": assignment, "course": course, "scores": scores}
+
+
+def per_assignment(assignments: list[str]) -> list:
+    # One xdist worker per assignment, so its module-scoped grading runs once.
+    return [pytest.param(a, marks=pytest.mark.xdist_group(a)) for a in assignments]
+
+
+@pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
+def test_release_is_generated_from_the_source(graded):
+    a = graded["assignment"]
+    regenerated = graded["course"] / "exercises" / a / f"{a}.ipynb"
+    committed = ROOT / "exercises" / a / f"{a}.ipynb"
+    assert committed.is_file(), f"exercises/{a}/{a}.ipynb is missing: run `make exercises`"
+    assert notebook_json(regenerated) == notebook_json(committed), (
+        f"exercises/{a} is stale: it differs from what solutions/{a} generates; "
+        "run `make exercises` and commit the result")
+
+
+@pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
+def test_solution_gets_full_marks(graded):
+    score, max_score = graded["scores"]["solution"]
+    assert max_score > 0
+    assert score == max_score, f"{graded['assignment']}: the solution scored {score}/{max_score}"
+
+
+@pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
+def test_untouched_release_scores_zero_and_fails_cleanly(graded):
+    a = graded["assignment"]
+    score, max_score = graded["scores"]["blank"]
+    assert (score, max_score > 0) == (0, True), f"{a}: the untouched release scored {score}"
+    autograded = nbformat.read(graded["course"] / "autograded" / "blank" / a / f"{a}.ipynb", 4)
+    test_cells = [c for c in autograded.cells if c.metadata.get("nbgrader", {}).get("grade")]
+    assert test_cells
+    for cell in test_cells:
+        errors = [o for o in cell.outputs if o.output_type == "error"]
+        grade_id = cell.metadata.nbgrader.grade_id
+        assert errors, f"{a}/{grade_id}: no error output, yet no points"
+        # The learner's stub says it is not implemented, directly or through grading.call.
+        assert "NotImplementedError" in errors[0].ename + errors[0].evalue or (
+            "not implemented" in errors[0].evalue), (
+            f"{a}/{grade_id} failed for another reason: {errors[0].ename}: {errors[0].evalue}")
+
+
+@pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
+@pytest.mark.parametrize("student", STUDENTS)
+def test_self_check_gives_the_instructors_score(graded, student, tmp_path):
+    a = graded["assignment"]
+    notebook = ROOT / STUDENTS[student] / a / f"{a}.ipynb"
+    before = notebook.read_bytes()
+    report = cli.grade(notebook, tmp_path)
+    assert (report.score, report.max_score) == graded["scores"][student]
+    assert report.feedback.is_file()
+    assert notebook.read_bytes() == before, "the self-check changed the learner's file"

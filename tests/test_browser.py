@@ -1,0 +1,98 @@
+"""The built HTML book in a real headless Chromium (Debian's), driven by Playwright.
+
+Every chapter page loads with no console error and no request leaving the machine, its math is
+typeset by the locally served MathJax, every image loads, and the search page finds "Bellman".
+"""
+
+from __future__ import annotations
+
+import functools
+import http.server
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+from playwright.sync_api import sync_playwright
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def chapter_pages() -> list[str]:
+    toc = yaml.safe_load((ROOT / "book" / "_toc.yml").read_text())
+    return [toc["root"]] + [entry["file"] for entry in toc.get("chapters") or []]
+
+
+class QuietHandler(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def server(book_html):
+    handler = functools.partial(QuietHandler, directory=book_html)
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{httpd.server_address[1]}"
+    httpd.shutdown()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    assert Path(CHROMIUM).exists(), "Debian's chromium is needed: apt-get install chromium"
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        yield browser
+        browser.close()
+
+
+def open_page(browser, url: str):
+    """Load ``url``; return the page with the console errors and off-machine requests it made."""
+    page = browser.new_page()
+    problems = {"console": [], "external": []}
+    origin = url.split("/", 3)[:3]
+    page.on("console", lambda m: m.type == "error" and problems["console"].append(m.text))
+    page.on("pageerror", lambda e: problems["console"].append(str(e)))
+
+    def on_request(request):
+        if request.url.split("/", 3)[:3] != origin and not request.url.startswith(("data:", "blob:")):
+            problems["external"].append(request.url)
+
+    page.on("request", on_request)
+    page.goto(url, wait_until="networkidle")
+    return page, problems
+
+
+@pytest.mark.parametrize("name", chapter_pages())
+def test_page_renders_offline(browser, server, name):
+    page, problems = open_page(browser, f"{server}/{name}.html")
+    # MathJax 3 resolves this promise once the first typesetting pass is done.
+    page.wait_for_function("window.MathJax === undefined || (MathJax.startup && "
+                           "MathJax.startup.promise && true)")
+    page.evaluate("window.MathJax && MathJax.startup.promise")
+    untypeset = page.evaluate(
+        "[...document.querySelectorAll('.math')].filter(e => !e.querySelector('mjx-container'))"
+        ".map(e => e.textContent.slice(0, 60))")
+    maths = page.evaluate("document.querySelectorAll('.math').length")
+    broken_images = page.evaluate(
+        "[...document.images].filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.src)")
+    assert problems["console"] == [], f"{name}: console errors {problems['console']}"
+    assert problems["external"] == [], f"{name}: requests left the machine {problems['external']}"
+    assert untypeset == [], f"{name}: {len(untypeset)} of {maths} formulas not typeset"
+    assert broken_images == [], f"{name}: images that did not load {broken_images}"
+    if name != "intro":
+        assert maths > 0, f"{name}: a chapter without a single formula?"
+        assert page.evaluate("document.images.length") > 0, f"{name}: no figure on the page"
+    page.close()
+
+
+def test_search_finds_bellman(browser, server):
+    page, problems = open_page(browser, f"{server}/search.html?q=Bellman")
+    page.wait_for_selector("#search-results ul li, ul.search li", timeout=15_000)
+    hits = page.evaluate("[...document.querySelectorAll('ul.search li a')].map(a => a.href)")
+    assert any("01_q_learning" in h for h in hits), f"search for Bellman found {hits}"
+    assert problems["console"] == [] and problems["external"] == []
+    page.close()
