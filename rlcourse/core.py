@@ -101,7 +101,7 @@ def evaluate(
     episodes: int = 20,
     seed: int = 10_000,
 ) -> np.ndarray:
-    """Returns of ``episodes`` episodes run with ``act``; episode ``i`` is reset with ``seed + i``."""
+    """Returns of ``episodes`` episodes run with ``act``; episode ``i`` resets with ``seed + i``."""
     env = gym.make(env_id) if isinstance(env_id, str) else env_id()
     returns = np.empty(episodes)
     for i in range(episodes):

@@ -53,7 +53,7 @@ def describe(value: Any, limit: int = 6) -> str:
 
 def failure(what: str, problem: str, *, inputs: Mapping[str, Any] | None = None,
             expected: Any = None, got: Any = None, hint: str | None = None) -> GradingError:
-    """Build the error a test cell raises: what was checked, the problem, inputs, expected, got, hint."""
+    """The error a test cell raises: what was checked, the problem, inputs, expected, got, hint."""
     lines = [f"{what}: {problem}"]
     if inputs:
         lines.append("  inputs:   " + ", ".join(f"{k}={describe(v)}" for k, v in inputs.items()))
@@ -103,7 +103,7 @@ def diagnose(got: Any, inputs: Mapping[str, Any], variants: Variants | None,
 def check_close(got: Any, expected: Any, *, what: str, inputs: Mapping[str, Any] | None = None,
                 variants: Variants | None = None, hint: str | None = None,
                 atol: float = 1e-5, rtol: float = 1e-5, check_dtype: bool = True) -> None:
-    """Raise a :class:`GradingError` unless ``got`` matches ``expected`` in type, shape, dtype, value.
+    """Raise a :class:`GradingError` unless ``got`` matches ``expected`` in type, shape and value.
 
     ``variants`` maps a misconception ("you bootstrapped from a terminal state") to a function
     that computes that wrong answer from the same ``inputs``; the first one that reproduces
@@ -138,7 +138,7 @@ def check_close(got: Any, expected: Any, *, what: str, inputs: Mapping[str, Any]
 
 
 def _clone(inputs: Mapping[str, Any]) -> dict[str, Any]:
-    """Copies of tensors and arrays, so a function that writes into its inputs can't spoil a case."""
+    """Copies of tensors and arrays: a function that writes into its inputs can't spoil a case."""
     out = {}
     for k, v in inputs.items():
         if isinstance(v, torch.Tensor):
@@ -152,7 +152,7 @@ def _clone(inputs: Mapping[str, Any]) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def time_limit(seconds: float, what: str) -> Iterator[None]:
-    """Raise a :class:`GradingError` if the block runs longer than ``seconds`` (main thread only)."""
+    """Raise a :class:`GradingError` if the block runs over ``seconds`` (main thread only)."""
     if threading.current_thread() is not threading.main_thread() or seconds <= 0:
         yield
         return
@@ -172,7 +172,7 @@ def time_limit(seconds: float, what: str) -> Iterator[None]:
 
 def call(fn: Callable[..., Any], inputs: Mapping[str, Any], *, what: str,
          seconds: float = 10.0) -> Any:
-    """Call a learner's ``fn(**inputs)`` on copies of the inputs; explain it if it raises or hangs."""
+    """Call a learner's ``fn(**inputs)`` on copies of the inputs; explain a raise or a hang."""
     if not callable(fn):
         raise failure(what, f"is not a function (it is a {type(fn).__name__})")
     try:
@@ -192,7 +192,7 @@ def compare_to_reference(learner: Callable[..., Any], reference: Callable[..., A
                          variants: Variants | None = None, hint: str | None = None,
                          atol: float = 1e-5, rtol: float = 1e-5, check_dtype: bool = True,
                          seconds: float = 10.0) -> int:
-    """Check ``learner(**case) == reference(**case)`` on every case; return how many were checked."""
+    """Check ``learner(**case) == reference(**case)`` on every case; return how many."""
     n = 0
     for case in cases:
         got = call(learner, case, what=what, seconds=seconds)

@@ -58,7 +58,8 @@ def open_page(browser, url: str):
     page.on("pageerror", lambda e: problems["console"].append(str(e)))
 
     def on_request(request):
-        if request.url.split("/", 3)[:3] != origin and not request.url.startswith(("data:", "blob:")):
+        local = request.url.startswith(("data:", "blob:"))
+        if request.url.split("/", 3)[:3] != origin and not local:
             problems["external"].append(request.url)
 
     page.on("request", on_request)
