@@ -10,7 +10,7 @@ export OMP_NUM_THREADS := 1
 
 ASSIGNMENTS := $(notdir $(wildcard solutions/*))
 
-.PHONY: book test lint exercises lock bench clean
+.PHONY: book test test-grading lint exercises lock bench bench-course clean
 
 # The virtual environment, installed from the project's own files and rebuilt when they change.
 $(BIN)/.installed: pyproject.toml requirements.lock
@@ -26,7 +26,7 @@ book: $(BIN)/.installed
 	@echo "The book is built: open $(CURDIR)/book/_build/html/index.html"
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check rlcourse tests book/_ext
+	$(BIN)/ruff check rlcourse tests benchmarks book/_ext
 
 # Every check: lint, the executed book, then pytest (units, autograder round trip, browser).
 # pytest's exit 5 means it collected no test at all, which here always means something broke.
@@ -34,6 +34,12 @@ test: $(BIN)/.installed lint book
 	$(BIN)/pytest -n 2 --dist loadgroup -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the test suite is missing"; fi; \
 	exit $$rc
+
+# Grading that holds (tests/test_submissions.py): every bad submission of the corpus through
+# `rlcourse check`, and a 33-student class through nbgrader's exchange. Minutes of autograding,
+# so a target of its own; .ci/run runs it after `make test`.
+test-grading: $(BIN)/.installed
+	RLCOURSE_GRADING=1 $(BIN)/pytest -n 2 --dist loadgroup -q tests/test_submissions.py
 
 # Regenerate every learner release in exercises/ from its nbgrader source in solutions/.
 exercises: $(BIN)/.installed
@@ -45,8 +51,21 @@ exercises: $(BIN)/.installed
 # Re-resolve the pinned versions from pyproject.toml in a throwaway venv.
 lock:
 	rm -rf /tmp/rlcourse-lock && $(PYTHON) -m venv /tmp/rlcourse-lock
-	/tmp/rlcourse-lock/bin/pip install --quiet -e '.[dev]'
+	/tmp/rlcourse-lock/bin/pip install --quiet -e '.[dev,bench]'
 	/tmp/rlcourse-lock/bin/pip freeze --exclude-editable > requirements.lock
+
+# Side-by-side benchmarks, not part of `make test`: run them on an otherwise idle machine. Each
+# prints its table, saves JSON in benchmarks/results/ and regenerates book/appendix_speed.md.
+# Options go in BENCH_ARGS, e.g. make bench BENCH_ARGS="--seeds 5 --tasks ppo,sac".
+# bench: rlcourse's agents against Stable-Baselines3 (the `bench` extra), interleaved by seed.
+bench: $(BIN)/.installed
+	$(BIN)/python -c "import stable_baselines3" 2>/dev/null || \
+	  $(BIN)/pip install --quiet -c requirements.lock -e '.[dev,bench]'
+	$(BIN)/python -m benchmarks $(BENCH_ARGS)
+
+# bench-course: the book's cold build and warm rebuild, each chapter, autograding each assignment.
+bench-course: $(BIN)/.installed
+	$(BIN)/python -m benchmarks.course $(BENCH_ARGS)
 
 clean:
 	rm -rf book/_build

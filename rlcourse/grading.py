@@ -9,6 +9,7 @@ shows the message of the error that fails a test cell.
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import signal
 import threading
@@ -138,13 +139,19 @@ def check_close(got: Any, expected: Any, *, what: str, inputs: Mapping[str, Any]
 
 
 def _clone(inputs: Mapping[str, Any]) -> dict[str, Any]:
-    """Copies of tensors and arrays: a function that writes into its inputs can't spoil a case."""
+    """Copies of tensors, arrays and random generators: a learner's function that writes into its
+    inputs or draws from a generator can't spoil the case for the reference."""
     out = {}
     for k, v in inputs.items():
         if isinstance(v, torch.Tensor):
             out[k] = v.detach().clone().requires_grad_(v.requires_grad)
         elif isinstance(v, np.ndarray):
             out[k] = v.copy()
+        elif isinstance(v, torch.Generator):  # same stream for learner and reference
+            out[k] = torch.Generator(device=v.device)
+            out[k].set_state(v.get_state())
+        elif isinstance(v, np.random.Generator):
+            out[k] = copy.deepcopy(v)
         else:
             out[k] = v
     return out

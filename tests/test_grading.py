@@ -92,3 +92,14 @@ def test_check_learned_reports_the_mean_return():
     assert grading.check_learned([400, 500], 450, what="train") == 450
     with pytest.raises(GradingError, match="mean return of 100.0, below the threshold 450"):
         grading.check_learned([100.0], 450, what="train")
+
+
+def test_call_gives_the_reference_the_same_random_stream():
+    def draw(generator):
+        return torch.rand(3, generator=generator)
+
+    case = {"generator": torch.Generator().manual_seed(0)}
+    assert grading.compare_to_reference(draw, draw, [case], what="draw") == 1
+    rng_case = {"rng": np.random.default_rng(0)}
+    assert grading.compare_to_reference(lambda rng: rng.random(3), lambda rng: rng.random(3),
+                                        [rng_case], what="draw") == 1
