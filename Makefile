@@ -5,6 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 # Builds, tests and grading stay quiet: no progress bars (rlcourse.core.show_progress).
 export RLCOURSE_PROGRESS := 0
+# nbgrader runs alembic (its gradebook migrations) from PATH.
+export PATH := $(CURDIR)/$(BIN):$(PATH)
 # Small MLPs on two cores: one BLAS thread per process is faster and keeps parallel jobs fair.
 export OMP_NUM_THREADS := 1
 

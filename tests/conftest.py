@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("RLCOURSE_PROGRESS", "0")
+# nbgrader runs alembic (its gradebook migrations) from PATH: the venv's, even if not activated.
+os.environ["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
 
 ROOT = Path(__file__).resolve().parent.parent
 
