@@ -38,10 +38,10 @@ test: $(BIN)/.installed lint book
 	exit $$rc
 
 # Grading that holds (tests/test_submissions.py): every bad submission of the corpus through
-# `rlcourse check`, and a 33-student class through nbgrader's exchange. Minutes of autograding,
+# `rlcourse check`, and a 34-student class through nbgrader's exchange. Minutes of autograding,
 # so a target of its own; .ci/run runs it after `make test`.
 test-grading: $(BIN)/.installed
-	RLCOURSE_GRADING=1 $(BIN)/pytest -n 2 --dist loadgroup -q tests/test_submissions.py
+	RLCOURSE_GRADING=1 $(BIN)/pytest -n 2 --dist loadscope -q tests/test_submissions.py
 
 # Regenerate every learner release in exercises/ from its nbgrader source in solutions/.
 exercises: $(BIN)/.installed

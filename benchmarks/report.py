@@ -1,0 +1,433 @@
+"""From measured runs to tables: time to threshold, spreads, ratios, the machine, the appendix.
+
+Everything here is pure bookkeeping on the result dictionaries that :mod:`benchmarks.agents` and
+:mod:`benchmarks.course` save, so it is tested on synthetic data (``tests/test_benchmarks.py``)
+and the appendix can be regenerated from saved results without measuring anything again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import statistics
+import subprocess
+from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+APPENDIX = ROOT / "book" / "appendix_speed.md"
+
+WINDOW = 20  # training episodes in the moving mean that defines "time to threshold"
+NEVER = math.inf  # the time to threshold of a run that never reached it
+
+TIME_TO_THRESHOLD = (
+    f"*Time to threshold* is defined the same way for both libraries, from the returns of the "
+    f"training episodes in the order they finished (rlcourse: `result.history`; SB3: the "
+    f"`Monitor` wrapper's episode returns, read by a callback at the env step they finish): the "
+    f"first env step at which the mean of the last {WINDOW} training-episode returns reaches the "
+    f"threshold, times the run's measured seconds per env step (wall time / budget). Training "
+    f"episodes include exploration (DQN's ε-greedy, the stochastic policies), so it is a "
+    f"conservative measure, and equally so for both. A run that never gets there counts as "
+    f"never (∞) in the median.")
+
+
+# ---- the numbers of one run ---------------------------------------------------------------------
+
+
+def threshold_step(history: Sequence[Sequence[float]], threshold: float,
+                   window: int = WINDOW) -> int | None:
+    """The env step of the first training episode at which the mean of the last ``window``
+    episode returns is ``>= threshold``; None if it never is (or fewer episodes finished).
+
+    ``history``: ``(env_steps, episode_return)`` per finished episode, in training order.
+    """
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    total = 0.0
+    for i, (_, ret) in enumerate(history):
+        total += ret
+        if i >= window:
+            total -= history[i - window][1]
+        # A small tolerance: a running sum of 500s minus 500s can drift below 475·20 by 1e-12.
+        if i >= window - 1 and total / window >= threshold - 1e-9:
+            return int(history[i][0])
+    return None
+
+
+def run_numbers(run: dict[str, Any], threshold: float) -> dict[str, float]:
+    """Wall time, env steps/s, final mean return and time to threshold of one saved run."""
+    wall, budget = run["wall_s"], run["budget"]
+    step = threshold_step(run["history"], threshold)
+    return {
+        "wall_s": wall,
+        "steps_per_s": budget / wall,
+        "final_return": statistics.fmean(run["final_returns"]),
+        "time_to_threshold_s": NEVER if step is None else step * wall / budget,
+    }
+
+
+# ---- summaries across seeds ---------------------------------------------------------------------
+
+
+def spread(values: Iterable[float]) -> tuple[float, float, float] | None:
+    """``(min, median, max)`` of the values (``inf`` counts as larger than any), None if empty."""
+    xs = sorted(values)
+    if not xs:
+        return None
+    return xs[0], statistics.median(xs), xs[-1]
+
+
+def paired_ratios(numerator: dict[int, float], denominator: dict[int, float]) -> list[float]:
+    """``numerator[seed] / denominator[seed]`` for each seed both have with finite values.
+
+    Pairs are by seed because the two runs of one seed ran back to back, under the same load.
+    """
+    return [numerator[s] / denominator[s] for s in sorted(numerator.keys() & denominator.keys())
+            if math.isfinite(numerator[s]) and math.isfinite(denominator[s])
+            and denominator[s] != 0]
+
+
+def _number(x: float, digits: int) -> str:
+    if math.isinf(x):
+        return "never"
+    return f"{x:,.{digits}f}"
+
+
+def format_spread(values: Iterable[float], digits: int = 1, signed: bool = False) -> str:
+    """One value as is, several as ``min / median / max``; "—" when there are none."""
+    s = spread(values)
+    if s is None:
+        return "—"
+    fmt = (lambda x: ("+" if x > 0 else "") + _number(x, digits)) if signed else (
+        lambda x: _number(x, digits))
+    if s[0] == s[2]:
+        return fmt(s[0])
+    return " / ".join(fmt(x) for x in s)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A pipe table, padded so that it also reads well in a terminal."""
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths, strict=True)) + " |"
+
+    return "\n".join([line(header), line(["-" * w for w in widths]), *map(line, rows)])
+
+
+def summarize_agents(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per task: per library the per-seed numbers and errors; the paired ratios; the verdict."""
+    summary: dict[str, dict[str, Any]] = {}
+    for name, task in results["tasks"].items():
+        runs = [r for r in results["runs"] if r["task"] == name]
+        if not runs:
+            continue
+        per_lib: dict[str, dict[str, Any]] = {}
+        for lib in results["libraries"]:
+            mine = [r for r in runs if r["library"] == lib]
+            if not mine:
+                continue
+            ok = [r for r in mine if not r.get("error")]
+            numbers = {r["seed"]: run_numbers(r, task["threshold"]) for r in ok}
+            per_lib[lib] = {
+                "seeds": len(mine),
+                "numbers": numbers,
+                "errors": [f"seed {r['seed']}: {r['error']}" for r in mine if r.get("error")],
+                "reached": sum(math.isfinite(n["time_to_threshold_s"]) for n in numbers.values()),
+            }
+        entry: dict[str, Any] = {"libraries": per_lib}
+        if "rlcourse" in per_lib and "sb3" in per_lib:
+            rl, sb = per_lib["rlcourse"]["numbers"], per_lib["sb3"]["numbers"]
+
+            def col(numbers: dict[int, dict[str, float]], key: str) -> dict[int, float]:
+                return {seed: n[key] for seed, n in numbers.items()}
+
+            entry["ratios"] = {k: paired_ratios(col(rl, k), col(sb, k))
+                               for k in ("wall_s", "steps_per_s", "time_to_threshold_s")}
+            entry["return_diff"] = [rl[s]["final_return"] - sb[s]["final_return"]
+                                    for s in sorted(rl.keys() & sb.keys())]
+            ratio = spread(entry["ratios"]["time_to_threshold_s"])
+            # At least as many seeds as SB3, and at least one: "0 vs 0" meets nothing.
+            reached = per_lib["rlcourse"]["reached"]
+            enough = reached >= per_lib["sb3"]["reached"] and reached > 0
+            target = task.get("target_ratio")
+            entry["verdict"] = {
+                "median_ratio": None if ratio is None else ratio[1],
+                "seeds_ok": enough,
+                "met": enough and (target is None or (ratio is not None and ratio[1] <= target)),
+            }
+        summary[name] = entry
+    return summary
+
+
+# ---- tables -------------------------------------------------------------------------------------
+
+
+LIBRARY_NAMES = {"rlcourse": "rlcourse", "sb3": "Stable-Baselines3"}
+
+
+def agents_markdown(results: dict[str, Any]) -> str:
+    """The agents table, the targets, the notes and the environment step rates, as markdown."""
+    summary = summarize_agents(results)
+    rows, targets, notes, errors = [], [], [], []
+    for name, entry in summary.items():
+        task = results["tasks"][name]
+        title = f"{task['title']}, {task['budget']:,} steps, ≥ {task['threshold']:g}"
+        for lib, data in entry["libraries"].items():
+            n = data["numbers"].values()
+            rows.append([title, LIBRARY_NAMES[lib],
+                         format_spread([x["wall_s"] for x in n]),
+                         format_spread([x["steps_per_s"] for x in n], 0),
+                         format_spread([x["final_return"] for x in n]),
+                         format_spread([x["time_to_threshold_s"] for x in n]),
+                         f"{data['reached']}/{data['seeds']}"])
+            title = ""
+            errors += [f"{task['title']}, {LIBRARY_NAMES[lib]}, {e}" for e in data["errors"]]
+        if "ratios" in entry:
+            r = entry["ratios"]
+            rows.append(["", "**rlcourse / SB3**", format_spread(r["wall_s"], 2),
+                         format_spread(r["steps_per_s"], 2),
+                         "Δ " + format_spread(entry["return_diff"], 1, signed=True),
+                         format_spread(r["time_to_threshold_s"], 2),
+                         f"{entry['libraries']['rlcourse']['reached']} vs "
+                         f"{entry['libraries']['sb3']['reached']}"])
+            v, target = entry["verdict"], task.get("target_ratio")
+            measured = "—" if v["median_ratio"] is None else f"{v['median_ratio']:.2f}×"
+            targets.append([task["title"],
+                            "—" if target is None else f"≤ {target:g}×", measured,
+                            "yes" if v["seeds_ok"] else "no", "**met**" if v["met"] else "not met"])
+        if task.get("note"):
+            defaults = next((r["defaults"] for r in results["runs"] if r["task"] == name
+                             and r["library"] == "rlcourse" and r.get("defaults")), {})
+            shown = ", ".join(f"`{k}={v}`" for k, v in defaults.items())
+            notes.append(f"- {task['title']}: {task['note']}"
+                         + (f" rlcourse's defaults: {shown}." if shown else ""))
+
+    seeds = "seed" if len(results["seeds"]) == 1 else "seeds"
+    out = [markdown_table(["task", "library", "wall time (s)", "env steps/s", "final return",
+                           "time to threshold (s)", "reached"], rows),
+           "",
+           f"Each cell is min / median / max over {len(results['seeds'])} {seeds} (one value "
+           f"when they agree). *Final return*: mean deterministic return of 20 evaluation "
+           f"episodes after training (the same `rlcourse.core.evaluate` for both libraries). "
+           f"*Reached*: seeds whose training reached the threshold. Ratios are taken per seed "
+           f"(the runs of one seed ran back to back) and summarised the same way; Δ is "
+           f"rlcourse's final return minus SB3's."]
+    if targets:
+        out += ["", markdown_table(["task", "target: time to threshold", "measured (median)",
+                                    "reached on ≥ as many seeds", "verdict"], targets)]
+    out += ["", TIME_TO_THRESHOLD]
+    if notes:
+        out += ["", "Settings (rl-zoo's tuned values for both where it has them):", "", *notes]
+    if errors:
+        out += ["", "Runs that failed:", "", *[f"- {e}" for e in errors]]
+    if results.get("env_rates"):
+        out += ["", env_rates_markdown(results["env_rates"])]
+    return "\n".join(out)
+
+
+def env_rates_markdown(rates: list[dict[str, Any]]) -> str:
+    rows = []
+    for r in rates:
+        if r.get("error"):
+            measured, met = f"failed: {r['error']}", "—"
+        else:
+            measured = f"{r['steps_per_s']:,.0f}"
+            met = "—" if r.get("target") is None else (
+                "**met**" if r["steps_per_s"] >= r["target"] else "not met")
+        target = "—" if r.get("target") is None else f"≥ {r['target']:,}"
+        rows.append([r["env_id"], r["how"], measured, target, met])
+    return "\n".join([
+        markdown_table(["environment", "stepped as", "env steps/s (random actions)", "target",
+                        "verdict"], rows),
+        "",
+        "The raw step rate is the ceiling for any agent on that environment: best of 3 timed "
+        "passes, random actions drawn before timing, `gym.make` with its default wrappers (as "
+        "the agents use it), one thread."])
+
+
+def course_markdown(results: dict[str, Any]) -> str:
+    """The book, chapter and grading timings against their targets, as markdown."""
+    rows = []
+
+    def row(what: str, seconds: float | None, ok: bool, target: float | None, extra: str = ""):
+        measured = "—" if seconds is None else f"{seconds:,.1f} s"
+        if not ok:
+            measured += " (**failed**)"
+        verdict = "—" if target is None or seconds is None else (
+            "**met**" if ok and seconds <= target else "not met")
+        rows.append([what, measured + extra, "—" if target is None else f"≤ {target:g} s",
+                     verdict])
+
+    book = results.get("book")
+    if book:
+        row("whole book, cold build (no cache, every chapter executed)", book["cold_s"],
+            book["cold_ok"], results["targets"]["cold_build_s"])
+        row("whole book, warm rebuild (nothing changed)", book["warm_s"], book["warm_ok"],
+            results["targets"]["warm_build_s"])
+        for ch in book["chapters"]:
+            row(f"chapter `{ch['notebook']}`, cold execution", ch["seconds"], True, None)
+    for a in results.get("autograde", []):
+        score = f", {a['score']:g}/{a['max_score']:g} points" if a.get("max_score") else ""
+        row(f"autograde `{a['assignment']}` (solution, kernel start included)", a["seconds"],
+            a["ok"], results["targets"]["autograde_s"], score)
+    if results.get("ci"):
+        row("`.ci/run` on a fresh clone (fresh venv, then `make test`)", results["ci"]["seconds"],
+            results["ci"]["ok"], results["targets"]["ci_s"])
+    text = markdown_table(["what", "measured", "target", "verdict"], rows)
+    if results.get("errors"):
+        text += "\n\nFailures:\n\n" + "\n".join(map(_failure_item, results["errors"]))
+    return text
+
+
+def _failure_item(error: str) -> str:
+    """A list item: the first line, then the rest of a (log) message in a code block."""
+    first, *rest = re.sub(r"\x1b\[[0-9;]*m", "", error).strip().splitlines() or [""]
+    if not rest:
+        return f"- {first}"
+    return "\n".join([f"- {first}", "", "  ```text", *(f"  {line}" for line in rest), "  ```"])
+
+
+# ---- how a run was made -------------------------------------------------------------------------
+
+
+def _command(args: list[str]) -> str:
+    try:
+        done = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return done.stdout.strip() if done.returncode == 0 else ""
+
+
+def _version(module: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(module)
+    except PackageNotFoundError:
+        return "not installed"
+
+
+def machine(command: str) -> dict[str, Any]:
+    """Date, machine, CPU, load, versions, the code's git state and the ``command`` run."""
+    cpu = ""
+    with open("/proc/cpuinfo", encoding="utf-8") as f:
+        for line in f:
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    commit = _command(["git", "rev-parse", "--short", "HEAD"])
+    if commit and _command(["git", "status", "--porcelain", "--untracked-files=no"]):
+        commit += " + uncommitted changes"
+    return {
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "uname": _command(["uname", "-a"]) or " ".join(filter(None, platform.uname())),
+        "cpu": cpu or platform.processor(),
+        "cores": os.cpu_count(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        "python": platform.python_version(),
+        "versions": {m: _version(m) for m in ("torch", "gymnasium", "stable-baselines3",
+                                              "rlcourse", "jupyter-book", "nbgrader")},
+        "commit": commit,
+        "command": command,
+    }
+
+
+def describe_run(meta: dict[str, Any], extra: Sequence[str] = ()) -> str:
+    v = meta["versions"]
+    lines = [
+        f"- measured {meta['date']} on `{meta['uname']}`",
+        f"- CPU: {meta['cpu']}, {meta['cores']} cores; load average when the run started: "
+        + " / ".join(f"{x:g}" for x in meta["load_average"]),
+        f"- Python {meta['python']}, torch {v['torch']}, gymnasium {v['gymnasium']}, "
+        f"Stable-Baselines3 {v['stable-baselines3']}, rlcourse {v['rlcourse']}"
+        + (f" (commit {meta['commit']})" if meta.get("commit") else "")
+        + f", jupyter-book {v['jupyter-book']}, nbgrader {v['nbgrader']}",
+        *[f"- {e}" for e in extra],
+        f"- command: `{meta['command']}`",
+    ]
+    return "\n".join(lines)
+
+
+def agents_run_facts(results: dict[str, Any]) -> list[str]:
+    o = results["options"]
+    facts = [f"one fresh subprocess per run, one after another, `OMP_NUM_THREADS=1` and "
+             f"`torch.set_num_threads(1)`; seeds {', '.join(map(str, results['seeds']))}, "
+             f"interleaved (rlcourse seed 0, SB3 seed 0, rlcourse seed 1, …)"]
+    if o["budget_scale"] != 1:
+        facts.append(f"**a reduced run: every budget × {o['budget_scale']:g}** — the numbers "
+                     f"check the harness, they do not measure the agents")
+    return facts
+
+
+# ---- saving and the appendix --------------------------------------------------------------------
+
+
+def save(results: dict[str, Any], name: str, directory: Path = RESULTS) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{name}.json"
+    path.write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+    return path
+
+
+def load(name: str, directory: Path = RESULTS) -> dict[str, Any] | None:
+    path = directory / f"{name}.json"
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+
+
+def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> str:
+    """The "How fast is it" page, from the latest saved results of both commands."""
+    parts = [
+        "# How fast is it",
+        "",
+        "Measured, not estimated: this page is generated by the course's benchmarks "
+        "(`benchmarks/`) from their latest saved results (`benchmarks/results/*.json`); do not "
+        "edit it by hand. Timings depend on the machine and on what else runs on it, so each "
+        "table says when, where and how it was measured.",
+        "",
+        "## The agents against Stable-Baselines3",
+        "",
+        "The course's reference agents and [Stable-Baselines3](https://stable-baselines3."
+        "readthedocs.io/), the library a learner would otherwise use, train on the same "
+        "environment with the same step budget and, where SB3's rl-zoo has tuned "
+        "hyperparameters for the task, the same hyperparameters.",
+        "",
+    ]
+    if agents:
+        parts += [describe_run(agents["machine"], agents_run_facts(agents)), "",
+                  agents_markdown(agents), ""]
+    else:
+        parts += ["Not measured yet on this checkout: run `make bench`.", ""]
+    parts += ["## The book and the grader", ""]
+    if course:
+        parts += [describe_run(course["machine"]), "", course_markdown(course), ""]
+    else:
+        parts += ["Not measured yet on this checkout: run `make bench-course`.", ""]
+    parts += [
+        "## Reproduce",
+        "",
+        "```bash",
+        "make bench          # agents against SB3: every task, 3 seeds (python -m benchmarks)",
+        "make bench-course   # book build, chapters, autograding (python -m benchmarks.course)",
+        "# fewer or more: .venv/bin/python -m benchmarks --seeds 5 --tasks ppo,sac",
+        "# a quick check of the harness: .venv/bin/python -m benchmarks --seeds 1 --tasks ppo "
+        "--budget-scale 0.1",
+        "```",
+        "",
+        "Run them on an otherwise idle machine: other processes on the same cores slow both "
+        "libraries, but not necessarily by the same factor.",
+        "",
+    ]
+    return "\n".join(parts)
+
+
+def write_appendix(results_dir: Path = RESULTS, path: Path = APPENDIX) -> Path:
+    path.write_text(appendix(load("agents", results_dir), load("course", results_dir)),
+                    encoding="utf-8")
+    return path

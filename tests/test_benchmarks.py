@@ -1,0 +1,239 @@
+"""The benchmark harness's bookkeeping on synthetic runs: no training, no subprocess."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from benchmarks import agents, report
+
+INF = math.inf
+
+
+def episodes(*returns: float, length: int = 100) -> list[tuple[int, float]]:
+    """A training history: episode i ends at env step (i + 1) · length."""
+    return [((i + 1) * length, r) for i, r in enumerate(returns)]
+
+
+# ---- time to threshold --------------------------------------------------------------------------
+
+
+def test_threshold_step_is_the_first_full_window_whose_mean_reaches_it():
+    # windows of 3: (10, 20, 30) → 20, (20, 30, 40) → 30 ≥ 30 at the 4th episode (step 400)
+    assert report.threshold_step(episodes(10, 20, 30, 40, 50), 30, window=3) == 400
+    # a single high episode early does not count: the window is not full yet (mean 33.3 < 40)
+    assert report.threshold_step(episodes(100, 0, 0), 40, window=3) is None
+
+
+def test_threshold_step_never_reached_or_too_few_episodes():
+    assert report.threshold_step(episodes(1, 2, 3, 4), 10, window=2) is None
+    assert report.threshold_step([], 0, window=1) is None
+    assert report.threshold_step(episodes(500.0) * 19, 475) is None  # 19 < WINDOW = 20
+
+
+def test_threshold_step_exact_mean_counts_and_negative_thresholds_work():
+    assert report.threshold_step(episodes(*[475.0] * 20), 475) == 2000
+    # Pendulum-like, window 2: means -900, -425, -200, -145; -200 reaches -200 but not -190
+    history = episodes(-1200, -600, -250, -150, -140)
+    assert report.threshold_step(history, -200, window=2) == 400
+    assert report.threshold_step(history, -190, window=2) == 500
+
+
+def test_threshold_step_rejects_a_bad_window():
+    with pytest.raises(ValueError, match="window"):
+        report.threshold_step(episodes(1), 0, window=0)
+
+
+def test_run_numbers_scale_the_threshold_step_by_seconds_per_step():
+    run = {"wall_s": 20.0, "budget": 10_000, "final_returns": [400.0, 500.0],
+           "history": episodes(100, 500, 500, length=2_000)}
+    got = report.run_numbers(run, 475)
+    # the window of 20 is never full here
+    assert got == {"wall_s": 20.0, "steps_per_s": 500.0, "final_return": 450.0,
+                   "time_to_threshold_s": INF}
+    run["history"] = episodes(*[500.0] * 20, length=250)  # reached at step 5000 = half the budget
+    assert report.run_numbers(run, 475)["time_to_threshold_s"] == pytest.approx(10.0)
+
+
+# ---- spreads, ratios, formatting ----------------------------------------------------------------
+
+
+def test_spread_and_format_spread():
+    assert report.spread([3.0, 1.0, 2.0]) == (1.0, 2.0, 3.0)
+    assert report.spread([]) is None
+    assert report.spread([1.0, INF, 2.0]) == (1.0, 2.0, INF)  # never counts as the largest
+    assert report.format_spread([2.0, 1.0, 3.0]) == "1.0 / 2.0 / 3.0"
+    assert report.format_spread([7.25, 7.25], digits=2) == "7.25"
+    assert report.format_spread([12_345.0], digits=0) == "12,345"
+    assert report.format_spread([1.0, INF, INF]) == "1.0 / never / never"
+    assert report.format_spread([]) == "—"
+    assert report.format_spread([-3.0, 0.0, 2.0], signed=True) == "-3.0 / 0.0 / +2.0"
+
+
+def test_paired_ratios_pair_by_seed_and_skip_unreached():
+    rl = {0: 5.0, 1: INF, 2: 6.0, 3: 1.0}
+    sb = {0: 10.0, 1: 4.0, 2: 3.0}  # no seed 3
+    assert report.paired_ratios(rl, sb) == [0.5, 2.0]
+    assert report.paired_ratios({0: 1.0}, {0: INF}) == []
+
+
+def test_markdown_table_pads_columns():
+    table = report.markdown_table(["a", "bb"], [["xxx", "y"]])
+    assert table.splitlines() == ["| a   | bb |", "| --- | -- |", "| xxx | y  |"]
+
+
+# ---- the agents table on a synthetic benchmark --------------------------------------------------
+
+
+def synthetic_results(rl_walls=(10.0, 12.0, 11.0), sb_walls=(30.0, 20.0, 40.0),
+                      rl_reach=(True, True, True), sb_reach=(True, True, False)):
+    """A 3-seed PPO comparison: each run solved halfway through its budget when it reaches."""
+
+    def run(lib, seed, wall, reach):
+        history = episodes(*([500.0] * 20 if reach else [100.0] * 20), length=2_500)
+        return {"task": "ppo", "library": lib, "seed": seed, "budget": 100_000, "wall_s": wall,
+                "history": history, "final_returns": [500.0 if reach else 200.0] * 20}
+
+    runs = []
+    for seed in range(3):
+        runs.append(run("rlcourse", seed, rl_walls[seed], rl_reach[seed]))
+        runs.append(run("sb3", seed, sb_walls[seed], sb_reach[seed]))
+    task = {"title": "PPO, CartPole-v1, 8 envs", "budget": 100_000, "threshold": 475.0,
+            "target_ratio": 0.5, "note": "same settings"}
+    return {"kind": "agents", "seeds": [0, 1, 2], "libraries": ["rlcourse", "sb3"],
+            "options": {"budget_scale": 1.0}, "tasks": {"ppo": task}, "runs": runs,
+            "env_rates": [{"env_id": "ArmReach-v0", "how": "single env", "target": 20_000,
+                           "steps_per_s": 25_000.0}]}
+
+
+def test_summary_ratios_reached_counts_and_verdict():
+    entry = report.summarize_agents(synthetic_results())["ppo"]
+    assert entry["libraries"]["rlcourse"]["reached"] == 3
+    assert entry["libraries"]["sb3"]["reached"] == 2
+    assert entry["ratios"]["wall_s"] == pytest.approx([10 / 30, 12 / 20, 11 / 40])
+    # time to threshold is half of each wall time; seed 2 is skipped (SB3 never reached)
+    assert entry["ratios"]["time_to_threshold_s"] == pytest.approx([10 / 30, 12 / 20])
+    assert entry["return_diff"] == [0.0, 0.0, 300.0]
+    assert entry["verdict"]["median_ratio"] == pytest.approx((10 / 30 + 12 / 20) / 2)
+    assert entry["verdict"]["met"]
+
+
+def test_verdict_fails_on_a_slow_median_or_on_fewer_seeds_reached():
+    slow = report.summarize_agents(synthetic_results(rl_walls=(20.0, 15.0, 30.0)))["ppo"]
+    assert slow["verdict"]["median_ratio"] == pytest.approx((20 / 30 + 15 / 20) / 2)
+    assert not slow["verdict"]["met"]
+    fewer = report.summarize_agents(synthetic_results(rl_reach=(True, False, False)))["ppo"]
+    assert not fewer["verdict"]["seeds_ok"] and not fewer["verdict"]["met"]
+    none = report.summarize_agents(synthetic_results(rl_reach=(False,) * 3,
+                                                     sb_reach=(False,) * 3))["ppo"]
+    assert not none["verdict"]["seeds_ok"]  # 0 vs 0 is not "at least as many"
+
+
+def test_agents_markdown_shows_each_library_the_ratio_row_and_the_targets():
+    text = report.agents_markdown(synthetic_results())
+    assert "PPO, CartPole-v1, 8 envs, 100,000 steps, ≥ 475" in text
+    assert "| rlcourse " in text and "| Stable-Baselines3 " in text
+    assert "10.0 / 11.0 / 12.0" in text  # rlcourse wall times
+    assert "5.0 / 5.5 / 6.0" in text  # rlcourse times to threshold
+    assert "10.0 / 15.0 / never" in text  # SB3's: one seed never reached
+    assert "| 3/3 " in text and "| 2/3 " in text and "3 vs 2" in text
+    assert "**met**" in text and "same settings" in text
+    assert "25,000" in text  # the env step rate table
+
+
+def test_notes_show_the_rlcourse_defaults_a_run_recorded():
+    results = synthetic_results()
+    results["runs"][0]["defaults"] = {"hidden": "(64, 64)"}
+    assert "same settings rlcourse's defaults: `hidden=(64, 64)`." in report.agents_markdown(
+        results)
+
+
+def test_failed_runs_are_listed_and_left_out_of_the_numbers():
+    results = synthetic_results()
+    results["runs"][0] = {"task": "ppo", "library": "rlcourse", "seed": 0, "budget": 100_000,
+                          "error": "rlcourse.ppo.train_ppo is not available"}
+    entry = report.summarize_agents(results)["ppo"]
+    assert sorted(entry["libraries"]["rlcourse"]["numbers"]) == [1, 2]
+    assert entry["libraries"]["rlcourse"]["reached"] == 2
+    assert "seed 0: rlcourse.ppo.train_ppo is not available" in report.agents_markdown(results)
+
+
+# ---- the course table and the appendix ----------------------------------------------------------
+
+
+def course_results():
+    return {"kind": "course", "targets": {"cold_build_s": 480, "warm_build_s": 30,
+                                          "autograde_s": 30, "ci_s": 1500},
+            "book": {"cold_s": 400.0, "cold_ok": True, "warm_s": 35.0, "warm_ok": True,
+                     "chapters": [{"notebook": "01_q_learning", "seconds": 42.0}]},
+            "autograde": [{"assignment": "ppo", "seconds": 25.0, "ok": True, "score": 10,
+                           "max_score": 10}],
+            "ci": None, "errors": []}
+
+
+def test_course_markdown_verdicts():
+    text = report.course_markdown(course_results())
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines()[2:]}
+    assert "**met**" in rows["whole book, cold build (no cache, every chapter executed)"]
+    assert "not met" in rows["whole book, warm rebuild (nothing changed)"]
+    assert "42.0 s" in rows["chapter `01_q_learning`, cold execution"]
+    assert "10/10 points" in rows["autograde `ppo` (solution, kernel start included)"]
+
+
+def test_appendix_has_both_sections_dated_and_the_commands(tmp_path):
+    meta = {"date": "2026-01-02 03:04 UTC", "uname": "Linux box", "cpu": "Some CPU", "cores": 2,
+            "load_average": [0.1, 0.2, 0.3], "python": "3.11.7", "commit": "abc123",
+            "versions": {k: "1" for k in ("torch", "gymnasium", "stable-baselines3",
+                                          "rlcourse", "jupyter-book", "nbgrader")},
+            "command": "python -m benchmarks"}
+    agents_results = {**synthetic_results(), "machine": meta}
+    report.save(agents_results, "agents", tmp_path)
+    page = report.write_appendix(tmp_path, tmp_path / "appendix.md").read_text(encoding="utf-8")
+    assert page.startswith("# How fast is it")
+    assert "measured 2026-01-02 03:04 UTC on `Linux box`" in page
+    assert "Not measured yet on this checkout: run `make bench-course`" in page
+    assert "make bench" in page and "python -m benchmarks.course" in page
+    report.save({**course_results(), "machine": meta}, "course", tmp_path)
+    page = report.appendix(report.load("agents", tmp_path), report.load("course", tmp_path))
+    assert "Not measured yet" not in page and "autograde `ppo`" in page
+
+
+def test_a_reduced_run_says_so():
+    results = synthetic_results()
+    results["options"]["budget_scale"] = 0.1
+    assert any("reduced run" in fact for fact in report.agents_run_facts(results))
+    results["options"]["budget_scale"] = 1.0
+    assert not any("reduced run" in fact for fact in report.agents_run_facts(results))
+
+
+# ---- the tasks and the command line -------------------------------------------------------------
+
+
+def test_tasks_match_the_issue():
+    t = agents.TASKS
+    assert (t["ppo"].budget, t["ppo"].threshold, t["ppo"].n_envs) == (100_000, 475, 8)
+    assert (t["dqn"].budget, t["dqn"].threshold) == (50_000, 475)
+    assert (t["sac"].budget, t["sac"].threshold, t["sac"].env_id) == (20_000, -200, "Pendulum-v1")
+    assert t["a2c"].threshold == 475 and t["a2c"].n_envs == 8
+
+
+def test_zoo_linear_schedules_become_sb3_schedules():
+    schedule = agents._sb3_value("lin_0.2")
+    assert schedule(1.0) == pytest.approx(0.2) and schedule(0.25) == pytest.approx(0.05)
+    assert agents._sb3_value(0.98) == 0.98
+
+
+def test_command_line_options():
+    args = agents.parse_args(["--seeds", "1", "--tasks", "ppo", "--budget-scale", "0.1"])
+    assert (args.seeds, args.tasks, args.budget_scale) == (1, ["ppo"], 0.1)
+    # a reduced run writes elsewhere: the saved results and the book's page stay as they are
+    assert report.RESULTS not in (args.results, args.results.parent)
+    assert args.appendix != report.APPENDIX
+    full = agents.parse_args([])
+    assert full.tasks == list(agents.TASKS)
+    assert (full.results, full.appendix) == (report.RESULTS, report.APPENDIX)
+    with pytest.raises(SystemExit):
+        agents.parse_args(["--tasks", "ppo,trpo"])
+    with pytest.raises(SystemExit):
+        agents.parse_args(["--seeds", "0"])
