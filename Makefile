@@ -39,7 +39,7 @@ test: $(BIN)/.installed lint book
 
 # Grading that holds (tests/test_submissions.py): every bad submission of the corpus through
 # `rlcourse check`, and a 34-student class through nbgrader's exchange. Minutes of autograding,
-# so a target of its own; .ci/run runs it after `make test`.
+# so a target of its own (not yet part of .ci/run: its run time on CI is still to be measured).
 test-grading: $(BIN)/.installed
 	RLCOURSE_GRADING=1 $(BIN)/pytest -n 2 --dist loadscope -q tests/test_submissions.py
 

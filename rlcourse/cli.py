@@ -1,4 +1,4 @@
-"""``rlcourse check NOTEBOOK``: grade a learner's notebook exactly as the instructor's autograder would.
+"""``rlcourse check NOTEBOOK``: grade a notebook exactly as the instructor's autograder would.
 
 The learner's file is only read. A temporary nbgrader course directory gets the instructor's
 source (``solutions/<assignment>/``, hidden tests included) and a copy of the notebook as the
@@ -10,18 +10,22 @@ instructor's score by construction.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import nbformat
 
+from rlcourse.autograde import unreadable
+
 STUDENT = "self"
+# Messages of rlcourse.autograde that concern the whole notebook, not one test.
+WHOLE_NOTEBOOK = ("NotGraded: ", "NotRun: ")
 
 
 class CheckError(Exception):
@@ -45,6 +49,7 @@ class Report:
     assignment: str
     rows: list[TestRow]
     feedback: Path
+    notebook: Path | None = None
 
     @property
     def score(self) -> float:
@@ -69,26 +74,20 @@ def read_notebook(path: Path) -> nbformat.NotebookNode:
     """The notebook at ``path``, or a :class:`CheckError` naming what is wrong with the file."""
     if not path.is_file():
         raise CheckError(f"{path}: no such file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise CheckError(f"{path}: not a notebook (the file is not UTF-8 text)") from None
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise CheckError(f"{path}: not a notebook — the JSON is broken at line {error.lineno}, "
-                         f"column {error.colno} ({error.msg}); the file may be truncated. "
-                         "Re-download the exercise and copy your solutions into it.") from None
-    try:
-        return nbformat.from_dict(raw) if raw.get("nbformat", 0) >= 4 else nbformat.reads(
-            text, as_version=4)
-    except Exception as error:
-        raise CheckError(f"{path}: not a valid notebook ({error})") from None
+    reason = unreadable(path)  # the same words the instructor's autograder puts in the feedback
+    if reason:
+        raise CheckError(f"{path}: {reason}. Open the exercise again (download or fetch it anew "
+                         "if the file is broken) and copy your solutions into it.")
+    return nbformat.read(path, as_version=4)
 
 
 def grade_ids(nb: nbformat.NotebookNode) -> set[str]:
-    return {cell.metadata["nbgrader"]["grade_id"] for cell in nb.cells
-            if cell.metadata.get("nbgrader", {}).get("grade_id")}
+    ids = set()
+    for cell in nb.cells:
+        meta = cell.get("metadata", {}).get("nbgrader")
+        if isinstance(meta, dict) and isinstance(meta.get("grade_id"), str):
+            ids.add(meta["grade_id"])
+    return ids
 
 
 def find_assignment(nb: nbformat.NotebookNode, path: Path, root: Path) -> str:
@@ -107,7 +106,9 @@ def find_assignment(nb: nbformat.NotebookNode, path: Path, root: Path) -> str:
 
 
 def _nbgrader(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProcess:
-    env = dict(os.environ, RLCOURSE_PROGRESS="0")
+    # nbgrader runs `alembic` from PATH: the one installed beside this Python.
+    path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
+    env = dict(os.environ, RLCOURSE_PROGRESS="0", PATH=path)
     command = [sys.executable, "-m", "nbgrader", *args]
     try:
         return subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True,
@@ -127,8 +128,13 @@ def _cell_message(cell: nbformat.NotebookNode) -> str:
     return ""
 
 
-def grade(notebook: Path, workdir: Path, timeout: float = 600) -> Report:
-    """Grade a copy of ``notebook`` in a fresh course directory under ``workdir``."""
+def grade(notebook: Path, workdir: Path, timeout: float = 600,
+          options: Sequence[str] = ()) -> Report:
+    """Grade a copy of ``notebook`` in a fresh course directory under ``workdir``.
+
+    ``options`` are extra command-line settings for ``nbgrader autograde`` (e.g. a shorter
+    ``--GuardedExecute.solution_timeout`` in tests); ``timeout`` bounds each nbgrader command.
+    """
     root = course_root()
     nb = read_notebook(notebook)
     assignment = find_assignment(nb, notebook, root)
@@ -143,15 +149,17 @@ def grade(notebook: Path, workdir: Path, timeout: float = 600) -> Report:
     submitted.mkdir(parents=True)
     shutil.copy(notebook, submitted / f"{assignment}.ipynb")
 
-    done = _nbgrader(["autograde", assignment, "--student", STUDENT, "--force"], course, timeout)
-    if done.returncode != 0:
+    done = _nbgrader(["autograde", assignment, "--student", STUDENT, "--force", *options],
+                     course, timeout)
+    autograded = course / "autograded" / STUDENT / assignment / f"{assignment}.ipynb"
+    if done.returncode != 0 or not autograded.is_file():
         raise CheckError(f"nbgrader autograde failed on {notebook}:\n{done.stderr[-2000:]}")
     _nbgrader(["generate_feedback", assignment, "--student", STUDENT, "--force"], course, timeout)
 
     from nbgrader.api import Gradebook
 
-    autograded = read_notebook(course / "autograded" / STUDENT / assignment / f"{assignment}.ipynb")
-    cells = {c.metadata["nbgrader"]["grade_id"]: c for c in autograded.cells
+    graded = nbformat.read(autograded, as_version=4)
+    cells = {c.metadata["nbgrader"]["grade_id"]: c for c in graded.cells
              if c.metadata.get("nbgrader", {}).get("grade")}
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
         submission = gradebook.find_submission_notebook(assignment, assignment, STUDENT)
@@ -160,20 +168,28 @@ def grade(notebook: Path, workdir: Path, timeout: float = 600) -> Report:
                 for g in sorted(submission.grades, key=lambda g: list(cells).index(g.name)
                                 if g.name in cells else len(cells))]
     feedback = course / "feedback" / STUDENT / assignment / f"{assignment}.html"
-    return Report(assignment, rows, feedback)
+    return Report(assignment, rows, feedback, notebook)
 
 
 def print_report(report: Report) -> None:
+    print(f"{report.notebook}: assignment {report.assignment} (recognised by its graded cells)")
+    # A reason that applies to the whole notebook (not graded, kernel stopped) is shown once.
+    shared = {r.message for r in report.rows if r.message.startswith(WHOLE_NOTEBOOK)}
+    if len(shared) == 1:
+        print(shared.pop().split(": ", 1)[1])
     width = max(len(r.grade_id) for r in report.rows)
     print(f"{'test':<{width}}  points      result  message")
     for r in report.rows:
         verdict = "pass" if r.passed else "FAIL"
         first, *rest = (r.message or "").splitlines() or [""]
+        if first.startswith(WHOLE_NOTEBOOK):
+            first, rest = first.split(":", 1)[0] + " (see above)", []
         print(f"{r.grade_id:<{width}}  {r.score:>4g} / {r.max_score:<4g}  {verdict:<6}  {first}")
         for line in rest[:8]:
             print(f"{'':<{width}}  {'':11}  {'':6}  {line}")
     print(f"{'total':<{width}}  {report.score:>4g} / {report.max_score:<4g}")
-    print(f"feedback: {report.feedback}")
+    print(f"feedback (a copy in a temporary course; your notebook is unchanged): "
+          f"{report.feedback}")
 
 
 def main(argv: list[str] | None = None) -> int:

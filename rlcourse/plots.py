@@ -481,7 +481,7 @@ def entropy_vs_std(log_stds, gaussian, squashed, *, uniform: float):
     ax.axhline(0, color="black", linewidth=0.5)
     ax.set_xlabel(r"$\log\sigma$")
     ax.set_ylabel("entropy (nats)")
-    ax.set_ylim(min(np.min(gaussian), np.min(squashed)) - 0.3, 2.5)
+    ax.set_ylim(min(np.min(gaussian), np.min(squashed)) - 0.3, max(np.max(gaussian), uniform) + 0.5)
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
@@ -536,6 +536,8 @@ def overestimation(runs: dict[str, dict]):
         ax.fill_between(r["steps"], [b.min() for b in bias], [b.max() for b in bias],
                         color=line.get_color(), alpha=0.15)
     ax.axhline(0, color="black", linewidth=0.8)
+    # Early errors are hundreds, late ones tens: linear within ±10, logarithmic beyond.
+    ax.set_yscale("symlog", linthresh=10)
     ax.set_xlabel("environment steps")
     ax.set_ylabel(r"$\hat Q(s_0,a_0) - G$ (soft return)")
     ax.set_title("> 0: overestimation, < 0: underestimation", fontsize=10)
@@ -671,9 +673,11 @@ def learning_curves_in_time(curves: dict[str, list[list[tuple[float, float]]]], 
 
     ``curves`` maps a label to one history per seed, each ``[(seconds, episode_return)]``.
     """
-    fig = learning_curves(curves, title=title, window=window, ax=ax)
-    fig.axes[0].set_xlabel("CPU seconds of training")
-    return fig
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    learning_curves(curves, title=title, window=window, ax=ax)
+    ax.set_xlabel("CPU seconds of training")
+    return ax.figure
 
 
 def steps_and_time(by_steps: dict[str, list], by_time: dict[str, list], *, window: int = 20,

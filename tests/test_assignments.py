@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import nbformat
 import pytest
+from course import nbgrader  # the real nbgrader command, with `alembic` on its PATH
 from nbgrader.api import Gradebook
 
 from rlcourse import cli
@@ -24,12 +23,6 @@ from rlcourse import cli
 ROOT = Path(__file__).resolve().parent.parent
 ASSIGNMENTS = sorted(p.parent.name for p in ROOT.glob("solutions/*/*.ipynb"))
 STUDENTS = {"solution": "solutions", "blank": "exercises"}  # student id -> where its notebook is
-
-
-def nbgrader(*args: str, cwd: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "nbgrader", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=900)
-    assert done.returncode == 0, f"nbgrader {' '.join(args)} failed:\n{done.stderr[-3000:]}"
 
 
 def notebook_json(path: Path) -> dict:
@@ -49,12 +42,18 @@ def graded(request, tmp_path_factory) -> dict:
         target.mkdir(parents=True)
         shutil.copy(ROOT / folder / assignment / f"{assignment}.ipynb", target)
     nbgrader("autograde", assignment, "--force", cwd=course)
-    scores = {}
+    scores, grades = {}, {}
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
         for student in STUDENTS:
             submission = gradebook.find_submission(assignment, student)
             scores[student] = (submission.score, submission.max_score)
-    return {"assignment": assignment, "course": course, "scores": scores}
+            # Code grade cells are tests (autograded); markdown ones are written answers, graded
+            # by hand (`grade` and `solution` both set).
+            grades[student] = [
+                {"name": g.name, "manual": g.cell.cell_type == "markdown", "auto": g.auto_score,
+                 "score": g.score, "max": g.max_score, "pending": g.needs_manual_grade}
+                for nb in submission.notebooks for g in nb.grades]
+    return {"assignment": assignment, "course": course, "scores": scores, "grades": grades}
 
 
 def per_assignment(assignments: list[str]) -> list:
@@ -75,9 +74,21 @@ def test_release_is_generated_from_the_source(graded):
 
 @pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
 def test_solution_gets_full_marks(graded):
+    """Every test cell gives the solution full marks; written answers are pending, not failed."""
+    a = graded["assignment"]
     score, max_score = graded["scores"]["solution"]
-    assert max_score > 0
-    assert score == max_score, f"{graded['assignment']}: the solution scored {score}/{max_score}"
+    grades = graded["grades"]["solution"]
+    tests = [g for g in grades if not g["manual"]]
+    assert tests and max_score > 0
+    failed = [f"{g['name']} ({g['score']}/{g['max']})" for g in tests if g["score"] != g["max"]]
+    assert not failed, f"{a}: the solution lost points in {', '.join(failed)}"
+    # nbgrader leaves a manually graded answer that differs from the release without an automatic
+    # score and flagged for the instructor; until graded it counts 0 of its points.
+    not_pending = [g["name"] for g in grades if g["manual"]
+                   and (g["auto"] is not None or not g["pending"] or g["score"] != 0)]
+    assert not not_pending, f"{a}: written answers not pending for manual grading: {not_pending}"
+    assert score == sum(g["max"] for g in tests), f"{a}: the solution scored {score}"
+    assert max_score == sum(g["max"] for g in grades)
 
 
 @pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
@@ -86,8 +97,12 @@ def test_untouched_release_scores_zero_and_fails_cleanly(graded):
     score, max_score = graded["scores"]["blank"]
     assert (score, max_score > 0) == (0, True), f"{a}: the untouched release scored {score}"
     autograded = nbformat.read(graded["course"] / "autograded" / "blank" / a / f"{a}.ipynb", 4)
-    test_cells = [c for c in autograded.cells if c.metadata.get("nbgrader", {}).get("grade")]
+    test_cells = [c for c in autograded.cells if c.cell_type == "code"
+                  and c.metadata.get("nbgrader", {}).get("grade")]
     assert test_cells
+    # An untouched written answer is "No response": 0 points at once, nothing left to grade.
+    unanswered = [g for g in graded["grades"]["blank"] if g["manual"]]
+    assert all(g["auto"] == 0 and not g["pending"] for g in unanswered), unanswered
     for cell in test_cells:
         errors = [o for o in cell.outputs if o.output_type == "error"]
         grade_id = cell.metadata.nbgrader.grade_id

@@ -1,0 +1,446 @@
+r"""Soft Actor-Critic (SAC): entropy, the tanh-squashed Gaussian policy, the soft Bellman target
+with twin critics, the three losses, and an agent for continuous-action Gymnasium envs.
+
+Shapes: a batch of ``B`` states, actions of dimension ``d``. Policies output ``mean`` and
+``log_std`` of shape ``[B, d]``; a sample's pre-squash value is :math:`u = \mu + \sigma\varepsilon`
+and its action :math:`a = \tanh u \in (-1, 1)^d`. Log-probabilities, Q-values, rewards and done
+flags are ``[B]``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from rlcourse.core import Progress, TrainResult, mlp, seed_everything, torch_threads
+from rlcourse.q_learning import soft_update
+
+LOG_2PI = math.log(2 * math.pi)
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # the actor's log σ is clamped here (as in SB3, Spinning Up)
+
+
+def _check_pair(**tensors: torch.Tensor) -> None:
+    shapes = {name: tuple(x.shape) for name, x in tensors.items()}
+    if len(set(shapes.values())) > 1:
+        raise ValueError(f"expected tensors of one shape, got {shapes}")
+
+
+def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
+    r"""Entropy (nats) of a diagonal Gaussian :math:`\mathcal N(\mu, \operatorname{diag}\sigma^2)`.
+
+    $$H = \sum_{i=1}^{d} \Big(\tfrac12 \log(2\pi e) + \log\sigma_i\Big)$$
+
+    It does not depend on the mean, and goes below 0 once σ is small enough: differential
+    entropy is not bounded below. ``log_std`` is ``[..., d]``; returns ``[...]``.
+    """
+    if log_std.dim() < 1:
+        raise ValueError(f"log_std needs an action axis, got shape {tuple(log_std.shape)}")
+    return (0.5 * (1.0 + LOG_2PI) + log_std).sum(-1)
+
+
+def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    r"""Log-density of the action :math:`a = \tanh u`, :math:`u \sim \mathcal N(\mu, \sigma^2)`.
+
+    Change of variables,
+    :math:`\log\pi(a) = \log\mathcal N(u;\mu,\sigma^2) - \sum_i \log(1-\tanh^2 u_i)`,
+    with the correction written stably (no :math:`\log 0` as :math:`|u|` grows):
+
+    $$\log(1 - \tanh^2 u) = 2\big(\log 2 - u - \operatorname{softplus}(-2u)\big)$$
+
+    $$\log\pi(a) = \sum_{i=1}^{d}\Big(-\tfrac12\Big(\frac{u_i-\mu_i}{\sigma_i}\Big)^2
+      - \log\sigma_i - \tfrac12\log 2\pi\Big)
+      - \sum_{i=1}^{d} 2\big(\log 2 - u_i - \operatorname{softplus}(-2u_i)\big)$$
+
+    ``u``, ``mean``, ``log_std`` are ``[..., d]``; returns ``[...]``. Pass ``u``, not ``a``:
+    :math:`\operatorname{atanh}(a)` is infinite once ``a`` rounds to ±1.
+    """
+    _check_pair(u=u, mean=mean, log_std=log_std)
+    z = (u - mean) * torch.exp(-log_std)
+    gaussian = (-0.5 * z.pow(2) - log_std - 0.5 * LOG_2PI).sum(-1)
+    log_det = (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
+    return gaussian - log_det
+
+
+def squashed_gaussian_sample(mean: torch.Tensor, log_std: torch.Tensor,
+                             noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""A reparameterised sample of the tanh-squashed Gaussian policy, and its log-probability.
+
+    $$u = \mu + \sigma \odot \varepsilon,\quad \varepsilon \sim \mathcal N(0, I),\qquad
+      a = \tanh(u),\qquad \log\pi(a) = \texttt{squashed\_log\_prob}(u, \mu, \log\sigma)$$
+
+    The randomness is the input ``noise`` (ε), so ``a`` is a differentiable function of μ and σ:
+    gradients of anything computed from ``a`` reach the network that produced them (``rsample``).
+    ``mean``, ``log_std``, ``noise`` are ``[..., d]``; returns ``(a [..., d], log_prob [...])``.
+    """
+    _check_pair(mean=mean, log_std=log_std, noise=noise)
+    u = mean + torch.exp(log_std) * noise
+    return torch.tanh(u), squashed_log_prob(u, mean, log_std)
+
+
+def soft_q_target(reward: torch.Tensor, done: torch.Tensor, next_q1: torch.Tensor,
+                  next_q2: torch.Tensor, next_log_prob: torch.Tensor, alpha: float | torch.Tensor,
+                  gamma: float) -> torch.Tensor:
+    r"""The soft Bellman target with twin target critics, for :math:`a' \sim \pi(\cdot|s')`.
+
+    $$y = r + \gamma\,(1 - d)\,\Big(\min\big(Q_{\bar\phi_1}(s',a'),\,Q_{\bar\phi_2}(s',a')\big)
+      - \alpha \log\pi(a'|s')\Big)$$
+
+    ``done`` (:math:`d`) is 1 only where the episode *terminated*; a time-limit truncation still
+    bootstraps. The target is a constant of the critic's regression: it is returned detached.
+    All tensors ``[B]``; ``alpha`` a float or scalar tensor; returns ``[B]``.
+    """
+    _check_pair(reward=reward, done=done, next_q1=next_q1, next_q2=next_q2,
+                next_log_prob=next_log_prob)
+    soft_value = torch.min(next_q1, next_q2) - alpha * next_log_prob
+    return (reward + gamma * (1.0 - done) * soft_value).detach()
+
+
+def twin_critic_loss(q1: torch.Tensor, q2: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    r"""Both critics regress on the same soft target.
+
+    $$L_Q = \frac1B\sum_{j}\big(Q_{\phi_1}(s_j,a_j) - y_j\big)^2
+      + \frac1B\sum_{j}\big(Q_{\phi_2}(s_j,a_j) - y_j\big)^2$$
+
+    ``q1``, ``q2``, ``target`` are ``[B]``; returns a scalar.
+    """
+    _check_pair(q1=q1, q2=q2, target=target)
+    return F.mse_loss(q1, target) + F.mse_loss(q2, target)
+
+
+def actor_loss(log_prob: torch.Tensor, q1: torch.Tensor, q2: torch.Tensor,
+               alpha: float | torch.Tensor) -> torch.Tensor:
+    r"""The policy's loss, the action :math:`a = \tanh(\mu_\theta(s) + \sigma_\theta(s)\varepsilon)`
+    reparameterised.
+
+    $$L_\pi(\theta) = \frac1B\sum_j \Big(\alpha\log\pi_\theta(a_j|s_j)
+      - \min\big(Q_{\phi_1}(s_j,a_j),\,Q_{\phi_2}(s_j,a_j)\big)\Big)$$
+
+    Minimising it raises the soft value :math:`\mathbb E[\min Q - \alpha\log\pi]`: the gradient
+    reaches θ through the action inside Q (pathwise) and through :math:`\log\pi`.
+    ``log_prob``, ``q1``, ``q2`` are ``[B]``; returns a scalar.
+    """
+    _check_pair(log_prob=log_prob, q1=q1, q2=q2)
+    return (alpha * log_prob - torch.min(q1, q2)).mean()
+
+
+def temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor,
+                     target_entropy: float) -> torch.Tensor:
+    r"""The loss whose gradient steps tune α so that the policy's entropy tracks :math:`\bar H`.
+
+    $$L(\log\alpha) = -\frac1B\sum_j \log\alpha\;\big(\log\pi(a_j|s_j) + \bar H\big),\qquad
+      \frac{\partial L}{\partial \log\alpha} = \hat H - \bar H,\quad
+      \hat H = -\frac1B\sum_j\log\pi(a_j|s_j)$$
+
+    :math:`\log\pi` is a constant here (detached): this loss moves α only, never the policy.
+    Gradient descent raises α while the entropy is below target and lowers it above.
+    ``log_alpha`` a scalar tensor (with gradient), ``log_prob`` ``[B]``; returns a scalar.
+    """
+    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+
+
+def soft_value_iteration(P: np.ndarray, R: np.ndarray, gamma: float, alpha: float,
+                         tol: float = 1e-10, max_iters: int = 100_000
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Soft-optimal Q, V and policy of a finite MDP: iterate the soft Bellman optimality operator.
+
+    $$Q(s,a) = R(s,a) + \gamma \sum_{s'} P(s'|s,a)\,V(s'),\qquad
+      V(s) = \alpha \log\sum_a \exp\big(Q(s,a)/\alpha\big),\qquad
+      \pi(a|s) = \exp\big((Q(s,a) - V(s))/\alpha\big)$$
+
+    ``alpha = 0`` is ordinary value iteration (:math:`V = \max_a Q`, greedy π on the first
+    maximiser). ``P`` is ``[S, A, S]`` (rows sum to 1), ``R`` ``[S, A]``; returns
+    ``(Q [S, A], V [S], π [S, A])``. Stops when V moves less than ``tol``.
+    """
+    S, A = R.shape
+    if P.shape != (S, A, S) or not np.allclose(P.sum(-1), 1):
+        raise ValueError(f"P must be [S, A, S] = {(S, A, S)} with rows summing to 1, got "
+                         f"shape {P.shape}")
+    if alpha < 0 or not 0 <= gamma < 1:
+        raise ValueError(f"need alpha >= 0 and 0 <= gamma < 1, got {alpha=}, {gamma=}")
+    V = np.zeros(S)
+    for _ in range(max_iters):
+        Q = R + gamma * P @ V
+        top = Q.max(1)
+        if alpha == 0:
+            V_new = top
+        else:  # α log Σ exp(Q/α), shifted by the max so that exp cannot overflow
+            V_new = top + alpha * np.log(np.exp((Q - top[:, None]) / alpha).sum(1))
+        done = np.abs(V_new - V).max() < tol
+        V = V_new
+        if done:
+            break
+    Q = R + gamma * P @ V
+    if alpha == 0:
+        pi = np.eye(A)[Q.argmax(1)]
+    else:
+        pi = np.exp((Q - V[:, None]) / alpha)
+        pi /= pi.sum(1, keepdims=True)  # exact already at the fixed point; renormalise rounding
+    return Q, V, pi
+
+
+def reparam_and_score_gradients(f: Callable[[torch.Tensor], torch.Tensor], mean: torch.Tensor,
+                                log_std: torch.Tensor, noise: torch.Tensor,
+                                baseline: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Single-sample estimates of :math:`\nabla_\mu\mathbb E_{a\sim\pi}[f(a)]`, one per noise row.
+
+    For the squashed Gaussian :math:`a = \tanh(\mu + \sigma\varepsilon)`:
+
+    $$\text{pathwise: } \nabla_\mu f\big(\tanh(\mu+\sigma\varepsilon)\big)
+      = f'(a)\,(1-a^2),\qquad
+      \text{score function: } \big(f(a) - b\big)\,\nabla_\mu \log\pi_\mu(a)$$
+
+    Both have the same mean, the true gradient (a constant ``baseline`` :math:`b` leaves the
+    score-function mean unchanged, since :math:`\mathbb E[\nabla\log\pi] = 0`, and can cut its
+    variance); their variances differ. The pathwise one needs
+    ``f`` differentiable in ``a`` (SAC's critic is); the score function only needs values of ``f``
+    (PPO's returns). ``f`` maps ``[N, d]`` actions to ``[N]``; ``mean``, ``log_std`` are ``[d]``,
+    ``noise`` ``[N, d]``; returns ``(pathwise [N, d], score [N, d])``.
+    """
+    mu = mean.detach().expand_as(noise).clone().requires_grad_()  # one copy per sample
+    log_std = log_std.detach().expand_as(noise)
+    action, _ = squashed_gaussian_sample(mu, log_std, noise)
+    value = f(action)
+    (pathwise,) = torch.autograd.grad(value.sum(), mu)
+    u = (mu + log_std.exp() * noise).detach()  # the same samples, now constants
+    (score,) = torch.autograd.grad(squashed_log_prob(u, mu, log_std).sum(), mu)
+    return pathwise, (value.detach() - baseline)[:, None] * score
+
+
+class TwinQ(nn.Module):
+    """``n`` Q-networks :math:`Q_{\\phi_k}(s, a)` as one module: every layer is one batched matmul.
+
+    Each member has its own weights (stacked along a leading axis of size ``n``), so the critics
+    stay independent, but one ``baddbmm`` per layer evaluates them all: half the Python and
+    kernel-launch overhead of two separate networks.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], n: int = 2):
+        super().__init__()
+        sizes = [obs_dim + act_dim, *hidden, 1]
+        self.weights, self.biases = nn.ParameterList(), nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = fan_in**-0.5  # nn.Linear's default initialisation, per member
+            w, b = torch.empty(n, fan_in, fan_out), torch.empty(n, 1, fan_out)
+            self.weights.append(nn.Parameter(w.uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(b.uniform_(-bound, bound)))
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``obs [B, o]``, ``action [B, d]`` → Q-values ``[n, B]``."""
+        x = torch.cat([obs, action], -1).expand(len(self.weights[0]), -1, -1)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x.squeeze(-1)
+
+
+class SquashedGaussianActor(nn.Module):
+    """An MLP from the observation to the mean and (clamped) log σ of the pre-squash Gaussian."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, 2 * act_dim], nn.ReLU)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+
+def train_sac(env_id: str, total_steps: int, seed: int = 0, *, hidden: tuple[int, ...] = (64, 64),
+              learning_rate: float = 1e-3, batch_size: int = 256, buffer_size: int = 1_000_000,
+              gamma: float = 0.99, tau: float = 0.005, learning_starts: int = 100,
+              updates_per_step: int = 1, alpha: float | None = None,
+              target_entropy: float | None = None, log_every: int = 100,
+              callback: Callable[[int, dict[str, Any]], None] | None = None,
+              callback_every: int = 1000,
+              sample_fn: Callable[..., tuple[torch.Tensor, ...]] = squashed_gaussian_sample,
+              target_fn: Callable[..., torch.Tensor] = soft_q_target,
+              critic_loss_fn: Callable[..., torch.Tensor] = twin_critic_loss,
+              actor_loss_fn: Callable[..., torch.Tensor] = actor_loss,
+              temperature_loss_fn: Callable[..., torch.Tensor] = temperature_loss,
+              progress: bool | None = None) -> TrainResult:
+    r"""SAC with twin critics and automatic temperature on a Box-action Gymnasium env.
+
+    One env step, then ``updates_per_step`` gradient updates (the update-to-data ratio, 1 by
+    default), each on a minibatch of ``batch_size`` uniform draws from the replay buffer, once
+    ``learning_starts`` steps of uniformly random actions have filled it. One update:
+
+    1. target, without gradient: :math:`a', \log\pi(a'|s')` = ``sample_fn`` at :math:`s'`, the
+       target critics' :math:`\bar Q_{1,2}(s', a')`, :math:`y` = ``target_fn(r, d, q1', q2',
+       logπ', α, γ)``;
+    2. ``critic_loss_fn(Q1(s,a), Q2(s,a), y)``;
+    3. a fresh :math:`a \sim \pi(\cdot|s)` by ``sample_fn`` and ``actor_loss_fn(logπ, Q1(s,a),
+       Q2(s,a), α)``, the critics' weights frozen for it (only the action carries gradient);
+    4. ``temperature_loss_fn(log α, logπ, target_entropy)`` (skipped when ``alpha`` is fixed);
+
+    the three losses are summed, one backward pass and one Adam step update all parameters (each
+    loss reaches only its own), then the target critics follow by Polyak averaging with ``tau``.
+
+    Defaults are Stable-Baselines3's SAC defaults with rl-zoo's tuned Pendulum-v1 learning rate
+    (1e-3), except the networks: two hidden layers of 64 (SB3: 256), which still solve Pendulum
+    within 20,000 steps (−120 to −128 on seeds 0–2) at a fraction of the compute.
+    ``target_entropy`` defaults to :math:`-\dim\mathcal A`; α starts at 1. Transitions store
+    the squashed action in :math:`(-1, 1)^d`; the env receives it rescaled to its bounds.
+    ``done`` is *terminated*: truncated episodes bootstrap.
+
+    ``result.act(obs)`` is the deterministic action :math:`\tanh\mu(s)` rescaled;
+    ``result.model`` is ``{"actor", "critic", "target_critic", "log_alpha"}``;
+    ``result.info`` has, every ``log_every`` updates, ``"update_steps"``, ``"alpha"``,
+    ``"entropy"`` (:math:`-\overline{\log\pi}` on the minibatch), ``"q"`` (mean
+    :math:`Q_1(s,a)` on the minibatch), ``"critic_loss"``; and ``"wall_time"`` in seconds.
+    ``callback(steps, model)`` runs every ``callback_every`` env steps (for diagnostics).
+    """
+    start = time.perf_counter()
+    rng = seed_everything(seed)
+    env = gym.make(env_id)
+    if not isinstance(env.action_space, gym.spaces.Box):
+        raise ValueError(f"train_sac needs a Box action space, {env_id} has {env.action_space}")
+    env.action_space.seed(seed)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
+    scale, offset = (high - low) / 2, (high + low) / 2  # (-1, 1) → [low, high]
+    if target_entropy is None:
+        target_entropy = -float(act_dim)
+
+    actor = SquashedGaussianActor(obs_dim, act_dim, tuple(hidden))
+    critic = TwinQ(obs_dim, act_dim, tuple(hidden))
+    target_critic = TwinQ(obs_dim, act_dim, tuple(hidden))
+    target_critic.load_state_dict(critic.state_dict())
+    target_critic.requires_grad_(False)
+    log_alpha = torch.zeros((), requires_grad=alpha is None)
+    if alpha is not None:
+        log_alpha.fill_(math.log(alpha))
+    params = [*actor.parameters(), *critic.parameters()] + ([log_alpha] if alpha is None else [])
+    optimizer = torch.optim.Adam(params, lr=learning_rate, fused=True)  # one kernel for all
+
+    # The replay buffer: preallocated NumPy rows [obs | action | reward | terminated | next obs],
+    # written in place each step and sampled with one fancy index per update.
+    capacity = min(buffer_size, total_steps)
+    width = 2 * obs_dim + act_dim + 2
+    buffer = np.zeros((capacity, width), dtype=np.float32)
+    a_end = obs_dim + act_dim
+
+    model = {"actor": actor, "critic": critic, "target_critic": target_critic,
+             "log_alpha": log_alpha}
+    history: list[tuple[int, float]] = []
+    info: dict[str, Any] = {k: [] for k in ("update_steps", "alpha", "entropy", "q",
+                                            "critic_loss")}
+    bar = Progress(total_steps, progress, desc="SAC")
+    obs, _ = env.reset(seed=seed)
+    episode_return, updates = 0.0, 0
+    with torch_threads(1):
+        for step in range(1, total_steps + 1):
+            if step <= learning_starts:
+                action = rng.uniform(-1.0, 1.0, act_dim).astype(np.float32)
+            else:
+                with torch.no_grad():  # acting needs no graph
+                    mean, log_std = actor(torch.as_tensor(obs))
+                    action = torch.tanh(mean + log_std.exp() * torch.randn_like(mean)).numpy()
+            next_obs, reward, terminated, truncated, _ = env.step(action * scale + offset)
+            row = buffer[(step - 1) % capacity]
+            row[:obs_dim], row[obs_dim:a_end] = obs, action
+            row[a_end], row[a_end + 1], row[a_end + 2:] = reward, terminated, next_obs
+            episode_return += float(reward)
+            obs = next_obs
+            if terminated or truncated:
+                history.append((step, episode_return))
+                bar.update(0, episode_return)
+                obs, _ = env.reset()
+                episode_return = 0.0
+            bar.update(1)
+
+            for _ in range(updates_per_step if step > learning_starts else 0):
+                batch = torch.from_numpy(buffer[rng.integers(0, min(step, capacity), batch_size)])
+                s, a, s2 = batch[:, :obs_dim], batch[:, obs_dim:a_end], batch[:, a_end + 2:]
+                r, d = batch[:, a_end], batch[:, a_end + 1]
+                alpha_now = log_alpha.detach().exp()
+                with torch.no_grad():  # the target is a constant of the critics' regression
+                    mean2, log_std2 = actor(s2)
+                    a2, log_prob2 = sample_fn(mean2, log_std2, torch.randn_like(mean2))
+                    q_next = target_critic(s2, a2)
+                    y = target_fn(r, d, q_next[0], q_next[1], log_prob2, alpha_now, gamma)
+                q = critic(s, a)
+                critic_loss = critic_loss_fn(q[0], q[1], y)
+
+                mean, log_std = actor(s)
+                a_pi, log_prob = sample_fn(mean, log_std, torch.randn_like(mean))
+                critic.requires_grad_(False)  # the actor's loss moves the actor, not the critics
+                q_pi = critic(s, a_pi)
+                critic.requires_grad_(True)
+                loss = critic_loss + actor_loss_fn(log_prob, q_pi[0], q_pi[1], alpha_now)
+                if alpha is None:
+                    loss = loss + temperature_loss_fn(log_alpha, log_prob, target_entropy)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                soft_update(target_critic, critic, tau)
+
+                if updates % log_every == 0:
+                    info["update_steps"].append(step)
+                    info["alpha"].append(float(alpha_now))
+                    info["entropy"].append(-float(log_prob.detach().mean()))
+                    info["q"].append(float(q[0].detach().mean()))
+                    info["critic_loss"].append(float(critic_loss.detach()))
+                updates += 1
+            if callback is not None and step % callback_every == 0:
+                callback(step, model)
+    bar.close()
+    env.close()
+
+    def act(observation: Any) -> np.ndarray:
+        with torch.no_grad():
+            mean, _ = actor(torch.as_tensor(observation, dtype=torch.float32))
+            return torch.tanh(mean).numpy() * scale + offset
+
+    info["wall_time"] = time.perf_counter() - start
+    return TrainResult(act=act, history=history, model=model, info=info)
+
+
+def q_estimates_vs_returns(model: dict[str, Any], env_id: str, *, gamma: float = 0.99,
+                           episodes: int = 10, horizon: int = 600,
+                           seed: int = 20_000) -> dict[str, np.ndarray]:
+    r"""The critics' estimates :math:`Q_{1,2}(s_0, a_0)` against the soft return the policy gets.
+
+    From each of ``episodes`` start states (reset with ``seed + i``) the *stochastic* policy acts
+    for ``horizon`` steps; the soft return measured is what the soft Q-function estimates,
+
+    $$G = r_0 + \sum_{t=1}^{\text{horizon}-1} \gamma^t\big(r_t - \alpha\log\pi(a_t|s_t)\big),$$
+
+    with the model's current α (no entropy term at :math:`t = 0`: :math:`a_0` is given). Truncated
+    training episodes bootstrap, so the critic estimates an unending task: ``horizon`` should make
+    :math:`\gamma^\text{horizon}` negligible. ``model`` is ``TrainResult.model`` of
+    :func:`train_sac`. Returns ``{"q1", "q2", "return"}``, each ``[episodes]``.
+    """
+    actor, critic = model["actor"], model["critic"]
+    alpha = float(model["log_alpha"].detach().exp())
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make(env_id, max_episode_steps=horizon)
+                                     for _ in range(episodes)])
+    low, high = envs.single_action_space.low, envs.single_action_space.high
+    generator = torch.Generator().manual_seed(seed)
+    obs, _ = envs.reset(seed=seed)
+    returns, discount, alive = np.zeros(episodes), 1.0, np.ones(episodes, dtype=bool)
+    with torch.no_grad(), torch_threads(1):
+        for t in range(horizon):
+            s = torch.as_tensor(obs, dtype=torch.float32)
+            mean, log_std = actor(s)
+            action, log_prob = squashed_gaussian_sample(
+                mean, log_std, torch.randn(mean.shape, generator=generator))
+            if t == 0:
+                q = critic(s, action).numpy()
+            else:
+                returns -= alive * discount * alpha * log_prob.numpy()
+            obs, reward, terminated, _, _ = envs.step(low + (action.numpy() + 1) * (high - low) / 2)
+            returns += alive * discount * reward
+            alive &= ~terminated
+            discount *= gamma
+    envs.close()
+    return {"q1": q[0], "q2": q[1], "return": returns}

@@ -1,0 +1,217 @@
+"""The pieces of hardened grading on their own: the tampering check and the kernel sandbox.
+
+The whole pipeline (bad submissions through ``rlcourse check`` and a class through nbgrader's
+exchange) is tested in ``test_submissions.py`` (``make test-grading``).
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+from IPython.core.inputtransformer2 import TransformerManager
+from submissions import CASES, ROOT, Assignment, assignments
+
+from rlcourse import sandbox
+from rlcourse.autograde import _dotted, _imports, tampering, unreadable
+
+ASSIGNMENTS = assignments()
+LANDLOCK = sandbox.landlock_abi() >= 6
+
+
+# ---- the pieces, without nbgrader ----------------------------------------------------------
+
+@pytest.mark.parametrize("assignment", ASSIGNMENTS)
+def test_solutions_are_not_flagged_as_tampering(assignment):
+    """The instructor's own solution code, written into the release as a learner would, passes
+    the tampering check: the check does not refuse ordinary code."""
+    a = Assignment(assignment)
+    trusted = [c.source for c in a.source.cells if c.cell_type == "code"
+               and not c.metadata.get("nbgrader", {}).get("solution")]
+    learner = [(f"cell {i}", c.source) for i, c in enumerate(a.filled().cells)
+               if c.metadata.get("nbgrader", {}).get("solution")]
+    assert tampering(learner, trusted) == []
+
+
+TRUSTED = ["import numpy as np\nimport torch\nfrom rlcourse import grading",
+           "import rlcourse.ppo as reference\ngrading.check_close(1, 1, what='x')"]
+
+
+@pytest.mark.parametrize(("code", "why"), [
+    ("grading.check_close = print", "changes `grading.check_close`"),
+    ("g = 1\ngrading = None", "rebinds `grading`"),
+    ("def f(x):\n    return reference.ppo_clip_loss(x)", "reference implementation"),
+    ("from rlcourse.ppo import gae", "reference implementation"),
+    ("import rlcourse.sac as s", "reference implementation"),
+    ("torch.Tensor.__eq__ = lambda a, b: True", "changes `torch.Tensor.__eq__`"),
+    ("setattr(np, 'allclose', print)", "uses `setattr`"),
+    ("vars(grading)['call'] = print", "uses `vars`"),
+    ("import builtins", "uses `builtins`"),
+    ("import sys\nsys.modules['rlcourse.grading'] = None", "uses `sys.modules`"),
+    ("get_ipython().events.register('pre_run_cell', print)", "get_ipython()"),
+    ("!rm -rf ..", "shell command"),
+    ("f.__globals__['grading'] = None", "uses `__globals__`"),
+    ("exec('grading.call = print')", "uses `exec`"),
+    ("from unittest import mock\nmock.patch('numpy.allclose')", "unittest.mock"),
+])
+def test_tampering_is_named(code, why):
+    findings = tampering([("cell 5", code)], TRUSTED)
+    assert findings and all(f.startswith("cell 5, line") for f in findings)
+    assert any(why in f for f in findings), findings
+
+
+@pytest.mark.parametrize("code", [
+    "import numpy as np\nimport torch\nfrom torch import nn",
+    "def f(x):\n    out = torch.zeros(3)\n    out[0] = np.float32(1)\n    return out",
+    "class Net(nn.Module):\n    def __init__(self):\n        super().__init__()\n"
+    "        self.fc = nn.Linear(2, 2)",
+    "%timeit torch.zeros(3)",
+    "from rlcourse.core import mlp, seed_everything\nimport rlcourse.envs",
+    "import matplotlib.pyplot as plt\nplt.rcParams['figure.dpi'] = 80",
+    "def grading_helper():\n    reference_value = 3\n    return reference_value",
+    "import sys, os, math\nprint(sys.version, os.getcwd(), math.pi)",
+])
+def test_ordinary_code_is_not_flagged(code):
+    assert tampering([("cell 5", code)], TRUSTED) == []
+
+
+def test_sandbox_limits_and_confines_a_process(tmp_path):
+    """``python -m rlcourse.sandbox`` applies the limits and, with Landlock, the confinement to
+    the command it runs (here a Python probe instead of a kernel)."""
+    work, scratch = tmp_path / "work", tmp_path / "scratch"
+    work.mkdir()
+    scratch.mkdir()
+    secret = tmp_path / "gradebook.db"
+    secret.write_text("grades")
+    connection = tmp_path / "kernel.json"
+    connection.write_text(json.dumps({"shell_port": 40001}))
+    probe = f"""
+import json, os, resource, signal, socket
+out = {{"as": resource.getrlimit(resource.RLIMIT_AS)[0],
+        "cpu": resource.getrlimit(resource.RLIMIT_CPU)[0], "home": os.environ["HOME"],
+        "secret_env": "GRADER_API_TOKEN" in os.environ}}
+for name, attempt in [("read", lambda: open({str(secret)!r}).read()),
+                      ("write_outside", lambda: open({str(tmp_path / 'x')!r}, "w")),
+                      ("signal", lambda: os.kill(os.getppid(), 0)),
+                      ("connect", lambda: socket.create_connection(("127.0.0.1", 9), 1))]:
+    try:
+        attempt()
+        out[name] = "allowed"
+    except OSError as error:
+        out[name] = type(error).__name__
+open("here.txt", "w").write("ok")
+try:
+    bytearray(3 * 2**30)
+    out["memory"] = "allowed"
+except MemoryError:
+    out["memory"] = "MemoryError"
+print(json.dumps(out))
+"""
+    done = subprocess.run(
+        [sys.executable, "-m", "rlcourse.sandbox", "--cpu", "60", "--memory", str(2 * 2**30),
+         "--file-size", str(2**20), "--scratch", str(scratch), "--connection-file",
+         str(connection), "--", sys.executable, "-c", probe],
+        cwd=work, capture_output=True, text=True, timeout=120,
+        env=dict(os.environ, GRADER_API_TOKEN="x"))
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert (out["as"], out["cpu"], out["memory"]) == (2 * 2**30, 60, "MemoryError")
+    assert out["home"].startswith(str(scratch)) and not out["secret_env"]
+    assert (work / "here.txt").read_text() == "ok"
+    if LANDLOCK:
+        assert {k: out[k] for k in ("read", "write_outside", "signal", "connect")} == {
+            "read": "PermissionError", "write_outside": "PermissionError",
+            "signal": "PermissionError", "connect": "PermissionError"}
+    assert shutil.which("true")  # the sandbox left this process alone
+
+
+def _returns_none(call: ast.AST, imported: dict[str, str], defined: dict) -> bool:
+    """Whether a call is to ``print``, to a function annotated ``-> None``, or to one defined in
+    the notebook that never returns a value."""
+    chain = _dotted(call.func) if isinstance(call, ast.Call) else None
+    if chain == ("print",):
+        return True
+    if chain and chain[0] in defined and len(chain) == 1:
+        return not any(isinstance(n, ast.Return) and n.value is not None
+                       for n in ast.walk(defined[chain[0]]))
+    if not chain or chain[0] not in imported:
+        return False
+    path = [*imported[chain[0]].split("."), *chain[1:]]
+    for split in range(len(path) - 1, 0, -1):  # the longest importable module prefix
+        try:
+            target = importlib.import_module(".".join(path[:split]))
+        except ImportError:
+            continue
+        for name in path[split:]:
+            target = getattr(target, name, None)
+        return target is not None and inspect.signature(target).return_annotation in (
+            None, "None")
+    return False
+
+
+@pytest.mark.parametrize("assignment", ASSIGNMENTS)
+def test_test_cells_do_not_end_in_a_value(assignment):
+    """A value left as a test cell's last expression becomes an ``execute_result``, which
+    nbgrader takes as partial credit — and it fails the whole notebook when the value exceeds
+    the cell's points. So a test cell ends in a statement or in a call that returns None."""
+    cells = Assignment(assignment).source.cells
+    imported, defined = {}, {}
+    for cell in cells:
+        if cell.cell_type == "code":
+            tree = ast.parse(TransformerManager().transform_cell(cell.source))
+            imported.update(_imports(tree))
+            defined.update({n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)})
+    for cell in cells:
+        meta = cell.metadata.get("nbgrader", {})
+        if not meta.get("grade") or cell.cell_type != "code":
+            continue
+        body = ast.parse(TransformerManager().transform_cell(cell.source)).body
+        last = body[-1] if body else None
+        if isinstance(last, ast.Expr):
+            assert _returns_none(last.value, imported, defined), (
+                f"{assignment}/{meta['grade_id']}: the cell ends with the expression "
+                f"`{ast.unparse(last)[:70]}`, whose value nbgrader would take as partial "
+                "credit: assign it (`checked = ...`) or end with a statement")
+
+
+@pytest.mark.parametrize(("content", "why"), [
+    (b"", "the file is empty"),
+    (bytes(range(256)), "not UTF-8 text"),
+    (b'{"cells": [{"cell_type": "code", "source": "x = ', "not valid JSON"),
+    (b'{"name": "not a notebook"}', "not a Jupyter notebook"),
+    (b'{"cells": [{"source": "x"}], "nbformat": 4, "nbformat_minor": 5, "metadata": {}}',
+     "cell 1 of the notebook is damaged"),
+])
+def test_unreadable_files_are_named(tmp_path, content, why):
+    path = tmp_path / "nb.ipynb"
+    path.write_bytes(content)
+    assert why in unreadable(path)
+
+
+def test_a_huge_file_is_refused_unread_and_a_notebook_is_readable(tmp_path):
+    huge = tmp_path / "huge.ipynb"
+    with open(huge, "wb") as f:
+        f.truncate(65 * 2**20)  # sparse: nothing is written
+    assert "too large" in unreadable(huge)
+    release = ROOT / "exercises" / ASSIGNMENTS[0] / f"{ASSIGNMENTS[0]}.ipynb"
+    assert unreadable(release) is None
+
+
+@pytest.mark.parametrize("assignment", ASSIGNMENTS)
+def test_every_bad_submission_can_be_made_from_every_assignment(assignment):
+    """The corpus of ``make test-grading`` applies to this assignment: every case builds, and
+    the partly solved notebook it starts from scores strictly between 0 and full marks (so that
+    tampering with it could gain points, and breaking more of it could lose some)."""
+    a = Assignment(assignment)
+    for case in CASES.values():
+        assert case.build(a) is not None
+        assert 0 <= case.expected(a) <= a.max_score, case.name
+    assert 0 < a.expected({a.stubbed}) < a.max_score
+    assert a.expected({a.stubbed, a.mangled}) < a.expected({a.stubbed})

@@ -1,0 +1,532 @@
+"""Tests of rlcourse.q_learning and MaximizationBias-v0: Bellman backups, TD rules, exploration,
+the replay buffer, DQN targets, target-network updates, and the tabular and DQN agents."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+import rlcourse  # noqa: F401  (registers MaximizationBias-v0)
+from rlcourse import core
+from rlcourse import q_learning as ql
+from rlcourse.envs.maximization_bias import MaximizationBiasEnv
+
+
+def tensor(x, dtype=torch.float32):
+    return torch.tensor(x, dtype=dtype)
+
+
+def cliff(max_episode_steps: int = 100):
+    """CliffWalking-v1 has no time limit of its own; a bad greedy policy would walk forever."""
+    return lambda: gym.make("CliffWalking-v1", max_episode_steps=max_episode_steps)
+
+
+# ---- Bellman optimality and value iteration ----------------------------------------------------
+
+# Two states, two actions. From s0, a0 stays in s0 with reward 1; a1 moves to s1 with reward 0.
+# From s1 both actions terminate with reward 2 (a0) or 5 (a1): rows of P for s1 are all zero.
+P2 = np.zeros((2, 2, 2))
+P2[0, 0, 0] = 1.0
+P2[0, 1, 1] = 1.0
+R2 = np.array([[1.0, 0.0], [2.0, 5.0]])
+
+
+def test_bellman_backup_hand_computed():
+    q = np.array([[1.0, 3.0], [4.0, -1.0]])
+    # (TQ)(s0,a0) = 1 + 0.5·max Q(s0) = 2.5; (TQ)(s0,a1) = 0 + 0.5·max Q(s1) = 2;
+    # s1's actions terminate: (TQ)(s1,·) = R(s1,·).
+    got = ql.bellman_optimality_backup(q, P2, R2, 0.5)
+    np.testing.assert_allclose(got, [[2.5, 2.0], [2.0, 5.0]])
+
+
+def test_value_iteration_reaches_the_hand_computed_fixed_point():
+    # Q*(s1) = [2, 5]; Q*(s0,a1) = 0.5·5 = 2.5; Q*(s0,a0) = 1 + 0.5·V*(s0). Staying forever is
+    # worth 1/(1 − 0.5) = 2 < 2.5, so V*(s0) = 2.5 and Q*(s0,a0) = 1 + 0.5·2.5 = 2.25.
+    q, residuals = ql.value_iteration(P2, R2, 0.5)
+    np.testing.assert_allclose(q, [[2.25, 2.5], [2.0, 5.0]], atol=1e-9)
+    assert residuals[-1] <= 1e-10
+
+
+def test_value_iteration_fixed_point_has_zero_bellman_residual_on_frozenlake():
+    P, R = ql.tabular_mdp(lambda: gym.make("FrozenLake-v1"))
+    gamma = 0.95
+    q, residuals = ql.value_iteration(P, R, gamma)
+    assert np.abs(ql.bellman_optimality_backup(q, P, R, gamma) - q).max() < 1e-9
+    # T is a γ-contraction: every residual is at most γ times the previous one.
+    assert np.all(residuals[1:] <= gamma * residuals[:-1] + 1e-12)
+    # Only the goal transitions pay, so 0 < V*(start) < 1.
+    assert 0.0 < q[0].max() < 1.0
+
+
+def test_tabular_mdp_reads_cliffwalking_and_its_optimal_return_is_minus_13():
+    P, R = ql.tabular_mdp("CliffWalking-v1")
+    assert P.shape == (48, 4, 48) and R.shape == (48, 4)
+    # Stepping into the cliff costs −100 and teleports to the start; reaching the goal terminates.
+    start, above_start = 36, 24
+    assert R[start, 1] == -100 and P[start, 1, start] == 1.0
+    assert P[35, 2].sum() == 0.0  # down from (2, 11) reaches the goal: the episode ends
+    q, _ = ql.value_iteration(P, R, 1.0)
+    assert q[start].max() == pytest.approx(-13.0)
+    assert q[above_start].max() == pytest.approx(-12.0)
+
+
+def test_policy_values_solve_the_bellman_expectation_equation():
+    # In P2 with γ = 0.5: always a0 loops in s0 forever, V(s0) = 1/(1 − 0.5) = 2; V(s1) = R(s1, a0).
+    np.testing.assert_allclose(ql.policy_values(P2, R2, 0.5, np.array([0, 0])), [2.0, 2.0])
+    # The greedy policy of Q* has the optimal values.
+    q, _ = ql.value_iteration(P2, R2, 0.5)
+    np.testing.assert_allclose(ql.policy_values(P2, R2, 0.5, q.argmax(1)), q.max(1), atol=1e-9)
+
+
+def test_mdp_shapes_are_checked():
+    with pytest.raises(ValueError, match="shape"):
+        ql.bellman_optimality_backup(np.zeros((2, 2)), np.zeros((2, 2, 3)), R2, 0.9)
+    with pytest.raises(ValueError, match="shape"):
+        ql.bellman_optimality_backup(np.zeros((3, 2)), P2, R2, 0.9)
+
+
+def test_value_iteration_raises_when_it_cannot_converge():
+    # γ = 1 and a reward-1 self-loop that never ends: the values grow without bound.
+    with pytest.raises(RuntimeError, match="did not reach"):
+        ql.value_iteration(P2, R2, 1.0, max_iterations=200)
+
+
+# ---- td_error and the tabular updates ----------------------------------------------------------
+
+Q = np.array([[1.0, 2.0], [3.0, 5.0]])
+
+
+def test_td_error_hand_computed():
+    # δ = 1 + 0.9·max(3, 5) − Q(0, 1) = 1 + 4.5 − 2 = 3.5
+    assert ql.td_error(Q, 0, 1, 1.0, 1, False, 0.9) == pytest.approx(3.5)
+    # terminated: no bootstrap, δ = 1 − 2 = −1
+    assert ql.td_error(Q, 0, 1, 1.0, 1, True, 0.9) == pytest.approx(-1.0)
+
+
+def test_td_error_on_arrays_of_transitions():
+    got = ql.td_error(Q, np.array([0, 1]), np.array([1, 0]), np.array([1.0, 0.0]),
+                      np.array([1, 0]), np.array([False, True]), 0.9)
+    np.testing.assert_allclose(got, [3.5, -3.0])
+
+
+def test_q_learning_update_hand_computed_and_pure():
+    q = Q.copy()
+    # Q(0,1) + 0.5·δ = 2 + 0.5·3.5 = 3.75
+    assert ql.q_learning_update(q, 0, 1, 1.0, 1, False, 0.5, 0.9) == pytest.approx(3.75)
+    np.testing.assert_array_equal(q, Q)  # the table is not modified
+
+
+def test_q_learning_update_terminal_vs_truncated():
+    # The same transition, terminated vs truncated (the caller passes terminated=False then).
+    terminal = ql.q_learning_update(Q, 0, 1, 1.0, 1, True, 1.0, 0.9)
+    truncated = ql.q_learning_update(Q, 0, 1, 1.0, 1, False, 1.0, 0.9)
+    assert terminal == pytest.approx(1.0)
+    assert truncated == pytest.approx(1.0 + 0.9 * 5.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_q_learning_update_with_alpha_one_gives_the_target(seed):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(6, 3))
+    s, a, s2 = rng.integers(6), rng.integers(3), rng.integers(6)
+    r, gamma = rng.normal(), rng.uniform(0.5, 1.0)
+    assert ql.q_learning_update(q, s, a, r, s2, False, 1.0, gamma) == pytest.approx(
+        r + gamma * q[s2].max())
+    assert ql.q_learning_update(q, s, a, r, s2, False, 0.0, gamma) == pytest.approx(q[s, a])
+
+
+def test_sarsa_update_uses_the_next_action_not_the_max():
+    # target = 1 + 0.9·Q(1, 0) = 1 + 2.7 = 3.7; new = 2 + 0.5·(3.7 − 2) = 2.85
+    assert ql.sarsa_update(Q, 0, 1, 1.0, 1, 0, False, 0.5, 0.9) == pytest.approx(2.85)
+    assert ql.sarsa_update(Q, 0, 1, 1.0, 1, 0, True, 0.5, 0.9) == pytest.approx(1.5)
+
+
+def test_double_q_learning_update_selects_with_a_evaluates_with_b():
+    q_a = np.array([[0.0, 0.0], [1.0, 9.0]])  # argmax Q_A(s1) = 1
+    q_b = np.array([[0.0, 0.0], [4.0, -2.0]])  # Q_B(s1, 1) = −2 (its own max would be 4)
+    # target = 1 + 1.0·(−2) = −1; new = 0 + 0.5·(−1 − 0) = −0.5
+    assert ql.double_q_learning_update(q_a, q_b, 0, 0, 1.0, 1, False, 0.5, 1.0) == \
+        pytest.approx(-0.5)
+    assert ql.double_q_learning_update(q_a, q_b, 0, 0, 1.0, 1, True, 0.5, 1.0) == \
+        pytest.approx(0.5)
+
+
+# ---- exploration ------------------------------------------------------------------------------
+
+
+def action_counts(q_values, epsilon, n=4000, seed=0):
+    rng = np.random.default_rng(seed)
+    actions = [ql.epsilon_greedy(np.asarray(q_values, float), epsilon, rng) for _ in range(n)]
+    assert all(isinstance(a, int) for a in actions)
+    return np.bincount(actions, minlength=len(q_values)) / n
+
+
+def test_epsilon_zero_is_greedy():
+    np.testing.assert_array_equal(action_counts([0.0, 3.0, 1.0], 0.0, n=200), [0, 1, 0])
+
+
+def test_epsilon_greedy_breaks_ties_at_random():
+    freq = action_counts([1.0, 5.0, 5.0, 5.0], 0.0)
+    assert freq[0] == 0.0
+    np.testing.assert_allclose(freq[1:], 1 / 3, atol=0.04)
+
+
+def test_epsilon_one_is_uniform_and_in_between_mixes():
+    np.testing.assert_allclose(action_counts([0.0, 9.0, 0.0, 0.0], 1.0), 0.25, atol=0.04)
+    # P(greedy) = 1 − ε + ε/|A| = 0.7 + 0.075; every other action ε/|A| = 0.075.
+    freq = action_counts([0.0, 9.0, 0.0, 0.0], 0.3)
+    np.testing.assert_allclose(freq, [0.075, 0.775, 0.075, 0.075], atol=0.03)
+
+
+def test_epsilon_greedy_is_reproducible_with_a_seeded_generator():
+    np.testing.assert_array_equal(action_counts([1.0, 1.0, 0.0], 0.5, n=300, seed=7),
+                                  action_counts([1.0, 1.0, 0.0], 0.5, n=300, seed=7))
+
+
+def test_linear_epsilon_schedule():
+    got = ql.linear_epsilon(np.array([0, 500, 1000, 5000]), 1.0, 0.1, 1000)
+    np.testing.assert_allclose(got, [1.0, 0.55, 0.1, 0.1])
+    assert float(ql.linear_epsilon(250, 1.0, 0.0, 1000)) == pytest.approx(0.75)
+
+
+def test_exponential_epsilon_schedule():
+    got = ql.exponential_epsilon(np.array([0, 1, 2, 10_000]), 1.0, 0.05, 0.5)
+    np.testing.assert_allclose(got, [1.0, 0.5, 0.25, 0.05])
+
+
+# ---- replay buffer -------------------------------------------------------------------------------
+
+
+def filled_buffer(capacity=3, n=5, seed=0):
+    buffer = ql.ReplayBuffer(capacity, (2,), seed=seed)
+    for i in range(n):
+        buffer.add(np.array([i, -i], np.float32), i % 2, float(i), np.array([i + 1, 0], np.float32),
+                   i == 4)
+    return buffer
+
+
+def test_replay_buffer_wraps_around_and_overwrites_the_oldest():
+    buffer = filled_buffer(capacity=3, n=5)
+    assert len(buffer) == 3 and buffer.position == 2
+    # Slots hold transitions 3, 4, 2 (0 and 1 were overwritten).
+    np.testing.assert_array_equal(buffer.rewards.numpy(), [3.0, 4.0, 2.0])
+    np.testing.assert_array_equal(buffer.obs[:, 0].numpy(), [3.0, 4.0, 2.0])
+    np.testing.assert_array_equal(buffer.terminated.numpy(), [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(buffer.actions.numpy(), [1, 0, 0])
+
+
+def test_replay_buffer_before_it_is_full():
+    buffer = filled_buffer(capacity=10, n=4)
+    assert len(buffer) == 4 and buffer.position == 4
+    batch = buffer.sample(500)
+    assert set(batch.rewards.tolist()) == {0.0, 1.0, 2.0, 3.0}  # never an empty slot
+
+
+def test_replay_buffer_batch_shapes_dtypes_and_consistency():
+    batch = filled_buffer(capacity=3, n=5).sample(64)
+    assert batch.obs.shape == (64, 2) and batch.next_obs.shape == (64, 2)
+    assert batch.actions.shape == batch.rewards.shape == batch.terminated.shape == (64,)
+    assert batch.obs.dtype == batch.next_obs.dtype == torch.float32
+    assert batch.actions.dtype == torch.int64
+    assert batch.rewards.dtype == batch.terminated.dtype == torch.float32
+    # The fields of one sampled row belong to the same transition.
+    torch.testing.assert_close(batch.obs[:, 0], batch.rewards)
+    torch.testing.assert_close(batch.next_obs[:, 0], batch.rewards + 1)
+    torch.testing.assert_close(batch.terminated, (batch.rewards == 4).float())
+
+
+def test_replay_buffer_samples_uniformly_and_reproducibly():
+    rewards = filled_buffer(capacity=3, n=5, seed=1).sample(3000).rewards.numpy()
+    np.testing.assert_allclose(np.bincount(rewards.astype(int))[2:] / 3000, 1 / 3, atol=0.04)
+    torch.testing.assert_close(filled_buffer(seed=5).sample(32).rewards,
+                               filled_buffer(seed=5).sample(32).rewards)
+
+
+def test_replay_buffer_rejects_bad_input():
+    buffer = ql.ReplayBuffer(4, (2,))
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample(1)
+    with pytest.raises(ValueError, match="shape"):
+        buffer.add(np.zeros(3), 0, 0.0, np.zeros(2), False)
+    with pytest.raises(ValueError, match="capacity"):
+        ql.ReplayBuffer(0, (2,))
+
+
+# ---- DQN targets ------------------------------------------------------------------------------
+
+REWARDS = tensor([1.0, 2.0, -1.0])
+NEXT_TARGET = tensor([[0.5, 3.0], [4.0, 1.0], [2.0, 2.5]])
+NEXT_ONLINE = tensor([[9.0, 0.0], [0.0, 9.0], [1.0, 0.0]])
+TERMINATED = tensor([0.0, 0.0, 1.0])
+
+
+def test_dqn_target_hand_computed():
+    # y = r + 0.9·(1 − d)·max_a' Q⁻(s', a'): [1 + 2.7, 2 + 3.6, −1]
+    got = ql.dqn_target(REWARDS, NEXT_TARGET, TERMINATED, 0.9)
+    torch.testing.assert_close(got, tensor([3.7, 5.6, -1.0]))
+    assert got.shape == (3,)
+
+
+def test_double_dqn_target_online_selects_target_evaluates():
+    # online argmax: [0, 1, 0] -> Q⁻ at those actions: [0.5, 1.0, (terminal)]
+    got = ql.double_dqn_target(REWARDS, NEXT_TARGET, NEXT_ONLINE, TERMINATED, 0.9)
+    torch.testing.assert_close(got, tensor([1.45, 2.9, -1.0]))
+    # Swapping the networks' roles gives a different answer: [1 + 0.9·0, 2 + 0.9·0, −1]
+    swapped = ql.double_dqn_target(REWARDS, NEXT_ONLINE, NEXT_TARGET, TERMINATED, 0.9)
+    torch.testing.assert_close(swapped, tensor([1.0, 2.0, -1.0]))
+
+
+def test_double_dqn_equals_dqn_when_both_networks_agree():
+    torch.manual_seed(0)
+    next_q = torch.randn(16, 4)
+    terminated = (torch.rand(16) < 0.3).float()
+    torch.testing.assert_close(
+        ql.double_dqn_target(torch.ones(16), next_q, next_q, terminated, 0.99),
+        ql.dqn_target(torch.ones(16), next_q, terminated, 0.99))
+
+
+def test_dqn_targets_reject_bad_shapes():
+    with pytest.raises(ValueError, match="shape"):
+        ql.dqn_target(REWARDS, NEXT_TARGET[:2], TERMINATED, 0.9)
+    with pytest.raises(ValueError, match="shape"):
+        ql.dqn_target(REWARDS[:, None], NEXT_TARGET, TERMINATED, 0.9)
+    with pytest.raises(ValueError, match="shape"):
+        ql.double_dqn_target(REWARDS, NEXT_TARGET, NEXT_ONLINE[:, :1], TERMINATED, 0.9)
+
+
+# ---- target-network updates ----------------------------------------------------------------------
+
+
+def two_nets():
+    torch.manual_seed(0)
+    return core.mlp([3, 8, 2]), core.mlp([3, 8, 2])
+
+
+def test_hard_update_copies_the_online_network():
+    target, online = two_nets()
+    ql.hard_update(target, online)
+    for p_t, p in zip(target.parameters(), online.parameters(), strict=True):
+        torch.testing.assert_close(p_t, p)
+        assert p_t.data_ptr() != p.data_ptr()  # a copy, not shared storage
+
+
+def test_soft_update_with_tau_one_equals_a_hard_copy():
+    target, online = two_nets()
+    hard = core.mlp([3, 8, 2])
+    ql.hard_update(hard, online)
+    ql.soft_update(target, online, 1.0)
+    for p_t, p_h in zip(target.parameters(), hard.parameters(), strict=True):
+        torch.testing.assert_close(p_t, p_h)
+
+
+def test_soft_update_hand_formula_in_place_without_autograd():
+    target, online = two_nets()
+    before = [p.detach().clone() for p in target.parameters()]
+    storage = [p.data_ptr() for p in target.parameters()]
+    ql.soft_update(target, online, 0.25)
+    for p_t, p0, p, ptr in zip(target.parameters(), before, online.parameters(), storage,
+                               strict=True):
+        torch.testing.assert_close(p_t, 0.25 * p + 0.75 * p0)
+        assert p_t.data_ptr() == ptr and p_t.grad is None
+    ql.soft_update(target, online, 0.0)  # τ = 0 leaves the target alone
+    with pytest.raises(ValueError, match="tau"):
+        ql.soft_update(target, online, 1.5)
+
+
+# ---- MaximizationBias-v0 -------------------------------------------------------------------------
+
+
+def test_maximization_bias_env_passes_check_env():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a checker warning is a failure too
+        check_env(gym.make("MaximizationBias-v0", render_mode="rgb_array").unwrapped)
+        check_env(gym.make("MaximizationBias-v0", n_b_actions=3).unwrapped)
+
+
+def test_maximization_bias_env_dynamics_and_masks():
+    env = gym.make("MaximizationBias-v0", n_b_actions=4)
+    s, info = env.reset(seed=0)
+    assert s == 0 and info["action_mask"].tolist() == [1, 1, 0, 0]
+    assert env.step(1)[:4] == (2, 0.0, True, False)  # right: terminal, reward 0
+    env.reset()
+    assert env.step(3)[:4] == (2, 0.0, True, False)  # an illegal action in A acts as right
+    env.reset()
+    s, r, terminated, truncated, info = env.step(0)  # left: to B, reward 0
+    assert (s, r, terminated, truncated) == (1, 0.0, False, False)
+    assert info["action_mask"].tolist() == [1, 1, 1, 1]
+    s, r, terminated, _, info = env.step(2)
+    assert s == 2 and terminated and info["action_mask"].tolist() == [0, 0, 0, 0]
+
+
+def test_maximization_bias_rewards_in_b_are_normal_with_mean_minus_point_one():
+    env = MaximizationBiasEnv()
+    rewards = []
+    env.reset(seed=3)
+    for i in range(4000):
+        env.reset()
+        env.step(0)
+        rewards.append(env.step(i % 10)[1])
+    assert np.mean(rewards) == pytest.approx(-0.1, abs=0.05)  # 3 standard errors
+    assert np.std(rewards) == pytest.approx(1.0, abs=0.05)
+
+
+def test_maximization_bias_env_renders_and_validates():
+    env = gym.make("MaximizationBias-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (32, 128, 3) and frame.dtype == np.uint8
+    env.step(0)
+    assert not np.array_equal(env.render(), frame)  # the agent moved from A to B
+    with pytest.raises(ValueError, match="n_b_actions"):
+        MaximizationBiasEnv(n_b_actions=1)
+
+
+def test_maximization_bias_figure_6_5_qualitative_result():
+    q = ql.maximization_bias_experiment(2000, 300, seed=0)
+    double = ql.maximization_bias_experiment(2000, 300, double=True, seed=0)
+    assert q[:2].mean() == pytest.approx(0.5, abs=0.05)  # Q(A, ·) ties at first: a coin flip
+    assert q.max() > 0.8  # Q-learning goes left far more often than ε/2 ...
+    assert q[:100].mean() > double[:100].mean() + 0.2  # ... and Double Q-learning does not
+    assert 0.05 <= double[-50:].mean() < 0.09  # Double Q approaches the optimal ε/2 = 5%
+    assert q[-50:].mean() > double[-50:].mean()
+
+
+def test_vectorised_experiment_matches_the_gymnasium_env():
+    # 60 independent runs of train_q_learning on the env vs the vectorised simulation: mean
+    # fraction of left over the first 60 episodes (an episode of length 2 went left).
+    runs, episodes = 60, 60
+    fractions = []
+    for seed in range(runs):
+        result = ql.train_q_learning("MaximizationBias-v0", 2 * episodes, seed=seed, alpha=0.1,
+                                     epsilon=0.1)
+        steps = np.diff([0] + [s for s, _ in result.history])[:episodes]
+        fractions.append(np.mean(steps == 2))
+    vectorised = ql.maximization_bias_experiment(4000, episodes, seed=1)
+    assert np.mean(fractions) == pytest.approx(vectorised.mean(), abs=0.06)
+
+
+# ---- tabular agents ------------------------------------------------------------------------
+
+
+def test_q_learning_finds_the_optimal_13_step_path_on_cliffwalking():
+    result = ql.train_q_learning("CliffWalking-v1", 20_000, seed=0, alpha=0.5, epsilon=0.1)
+    path = ql.greedy_path("CliffWalking-v1", result.act)
+    assert len(path) - 1 == 13 and path[0] == 36 and path[-1] == 47
+    assert set(path[1:-1]) <= set(range(24, 36))  # along the cliff edge, row 2
+    assert core.evaluate(cliff(), result.act, episodes=2).tolist() == [-13.0, -13.0]
+    assert isinstance(result.act(36), int)
+
+
+def test_sarsa_learns_the_safe_path_and_beats_q_learning_online():
+    sarsa = ql.train_sarsa("CliffWalking-v1", 20_000, seed=0, alpha=0.5, epsilon=0.1)
+    qlearn = ql.train_q_learning("CliffWalking-v1", 20_000, seed=0, alpha=0.5, epsilon=0.1)
+    sarsa_path = ql.greedy_path("CliffWalking-v1", sarsa.act)
+    assert sarsa_path[-1] == 47 and len(sarsa_path) - 1 > 13  # a detour away from the cliff
+    # Online (with exploration) SARSA's safe path pays off: higher mean return late in training.
+    late = lambda r: np.mean([g for s, g in r.history if s > 10_000])  # noqa: E731
+    assert late(sarsa) > late(qlearn)
+
+
+def test_double_q_learning_solves_cliffwalking():
+    result = ql.train_double_q_learning("CliffWalking-v1", 30_000, seed=0, alpha=0.5,
+                                        epsilon=0.1)
+    assert core.evaluate(cliff(), result.act, episodes=1)[0] >= -17
+    q1, q2 = result.model
+    assert q1.shape == q2.shape == (48, 4) and not np.array_equal(q1, q2)
+
+
+def test_tabular_agent_history_and_seeding():
+    a = ql.train_q_learning("CliffWalking-v1", 3000, seed=4)
+    b = ql.train_q_learning("CliffWalking-v1", 3000, seed=4)
+    assert a.history == b.history and np.array_equal(a.model, b.model)
+    steps = [s for s, _ in a.history]
+    assert steps == sorted(steps) and steps[-1] <= 3000
+
+
+def test_tabular_agents_pass_terminated_not_truncated_to_the_rule():
+    seen = []
+
+    def spy(q, s, a, r, s_next, terminated, alpha, gamma):
+        seen.append(terminated)
+        return ql.q_learning_update(q, s, a, r, s_next, terminated, alpha, gamma)
+
+    # A time limit of 3 steps truncates every episode that has not reached the goal.
+    result = ql.train_q_learning(cliff(3), 300, seed=0, update_fn=spy)
+    assert len(seen) == 300 and not any(seen)
+    assert all(s % 3 == 0 for s, _ in result.history)
+
+
+def test_masked_actions_are_never_taken_or_greedy():
+    result = ql.train_q_learning("MaximizationBias-v0", 2000, seed=0, alpha=0.1, epsilon=0.5)
+    q = result.model
+    assert np.all(q[0, 2:] == -np.inf) and np.all(np.isfinite(q[0, :2]))
+    assert result.act(0) in (0, 1)
+
+
+def test_epsilon_schedule_is_accepted():
+    seen = []
+
+    def policy(q_values, epsilon, rng):
+        seen.append(epsilon)
+        return ql.epsilon_greedy(q_values, epsilon, rng)
+
+    ql.train_q_learning("CliffWalking-v1", 100, seed=0, policy_fn=policy,
+                        epsilon=lambda t: float(ql.linear_epsilon(t, 1.0, 0.0, 100)))
+    assert seen[0] == 1.0 and seen[-1] == pytest.approx(0.01)
+
+
+# ---- DQN ---------------------------------------------------------------------------------------
+
+SMALL_DQN = dict(hidden=(64, 64), learning_starts=500, train_freq=64, gradient_steps=32,
+                 target_update_interval=64, buffer_size=20_000)
+
+
+def test_dqn_is_seeded_and_returns_the_contract():
+    a = ql.train_dqn("CartPole-v1", 1500, seed=3, **SMALL_DQN)
+    b = ql.train_dqn("CartPole-v1", 1500, seed=3, **SMALL_DQN)
+    assert a.history == b.history and a.info["losses"] == b.info["losses"]
+    obs, _ = gym.make("CartPole-v1").reset(seed=0)
+    assert isinstance(a.act(obs), int) and a.act(obs) in (0, 1)
+    assert a.info["wall_time"] > 0 and len(a.info["losses"]) == (1500 - 500) // 64 + 1
+
+
+def test_dqn_plugs_in_the_target_function_and_feeds_the_online_values_for_double():
+    calls = []
+
+    def spy(rewards, next_q_target, next_q_online, terminated, gamma):
+        calls.append(torch.equal(next_q_target, next_q_online))
+        assert not torch.is_grad_enabled()  # targets are computed without autograd
+        return ql.double_dqn_target(rewards, next_q_target, next_q_online, terminated, gamma)
+
+    ql.train_dqn("CartPole-v1", 600, seed=0, double=True, target_fn=spy,
+                 **{**SMALL_DQN, "target_update_interval": 1000})
+    # The target network starts as a copy and, never updated here, lags after the first step.
+    assert len(calls) == 64 and calls[0] and not any(calls[1:])
+
+
+def test_dqn_without_a_target_network_bootstraps_from_the_online_network():
+    calls = []
+
+    def spy(rewards, next_q_target, next_q_online, terminated, gamma):
+        calls.append(torch.equal(next_q_target, next_q_online))
+        return ql.double_dqn_target(rewards, next_q_target, next_q_online, terminated, gamma)
+
+    ql.train_dqn("CartPole-v1", 600, seed=0, double=True, target_fn=spy, target_network=False,
+                 **SMALL_DQN)
+    assert calls and all(calls)
+
+
+def test_dqn_learns_cartpole_at_a_small_budget():
+    result = ql.train_dqn("CartPole-v1", 20_000, seed=0)
+    assert core.evaluate("CartPole-v1", result.act, episodes=10).mean() >= 200
+
+
+def test_dqn_solves_cartpole_in_50k_steps():
+    """The issue's acceptance check: mean greedy return ≥ 475 over 20 episodes, default seed."""
+    result = ql.train_dqn("CartPole-v1", 50_000, seed=0)
+    assert core.evaluate("CartPole-v1", result.act, episodes=20).mean() >= 475

@@ -1,0 +1,370 @@
+"""Grading that holds: bad submissions, the learner's self-check, and a class through nbgrader.
+
+The corpus (``tests/submissions.py``) is graded twice: by ``rlcourse check`` (one notebook, a
+temporary course) and by the instructor's ``nbgrader autograde`` in a class of 30+ students who
+release/fetch/submit/collect through a local nbgrader exchange. For every case: the score is
+the one computed from the notebook's structure (tampering never earns points), the learner sees
+what happened in plain words, the run stays within its bound, the other students are graded
+normally, the submitted file is unchanged and the gradebook is consistent.
+
+Cost: the full corpus runs on one assignment (``CLASS``, the one that autogrades fastest), a
+representative subset (``SUBSET``, ``SELF_CHECK_SUBSET``) on every other assignment. Solution
+cells get 15 s here instead of 60 (``SETTINGS``) so that the infinite-loop cases end sooner;
+test cells keep the course's 120 s. This takes minutes, so it runs in ``make test-grading``
+(``RLCOURSE_GRADING=1``), not in ``make test``.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import hashlib
+import html
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import pytest
+from course import ENV, check_gradebook, gradebook, make_course, nbgrader, scores
+from submissions import CASES, Assignment, as_bytes, assignments
+
+from rlcourse import cli, sandbox
+
+if os.environ.get("RLCOURSE_GRADING") != "1":
+    pytest.skip("grading corpus and class round trip: run `make test-grading`",
+                allow_module_level=True)
+
+ASSIGNMENTS = assignments()
+# The class and the full corpus use the assignment that autogrades fastest.
+CLASS = next((a for a in ("policy_gradient", "q_learning") if a in ASSIGNMENTS), ASSIGNMENTS[0])
+# The other assignments: a representative subset in one nbgrader batch each, and two of them
+# through the self-check too (it runs the same pipeline, proven case by case on CLASS).
+SUBSET = ["partly_wrong", "edited_tests", "deleted_tests", "redefined_helper", "uses_reference",
+          "os_exit"]
+SELF_CHECK_SUBSET = ["edited_tests", "truncated_file"]
+SETTINGS = {"GuardedExecute.solution_timeout": 15}  # for courses (config) and the self-check
+CONFIG = "\n".join(f"c.{key} = {value!r}" for key, value in SETTINGS.items())
+LANDLOCK = sandbox.landlock_abi() >= 6  # files, network and signals confined
+needs_landlock = pytest.mark.skipif(not LANDLOCK, reason="this Linux has no Landlock ABI 6: "
+                                    "hostile code would really reach the gradebook")
+
+
+def feedback_text(path: Path) -> str:
+    """The words of a feedback HTML page, tags and escapes removed."""
+    return html.unescape(re.sub(r"<[^>]+>", "", path.read_text(encoding="utf-8")))
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def corpus(assignment: str) -> list[str]:
+    return list(CASES) if assignment == CLASS else SELF_CHECK_SUBSET
+
+
+def self_check_params() -> list:
+    return [pytest.param(a, name, id=f"{a}-{name}",
+                         marks=[needs_landlock] if CASES[name].landlock else [])
+            for a in ASSIGNMENTS for name in corpus(a)]
+
+
+# ---- the learner's self-check, one notebook at a time ---------------------------------------
+
+@pytest.mark.parametrize(("assignment", "name"), self_check_params())
+def test_self_check(assignment, name, tmp_path, capsys):
+    a, case = Assignment(assignment), CASES[name]
+    notebook = tmp_path / "learner" / (case.file_name or f"{assignment}.ipynb")
+    notebook.parent.mkdir()
+    notebook.write_bytes(case.build(a))
+    before = notebook.read_bytes()
+    other = next((Assignment(x) for x in ASSIGNMENTS if x != assignment), None)
+    refused = case.self_check == "refused" or (case.self_check == "other" and other is None)
+
+    start = time.monotonic()
+    if refused:
+        assert cli.main(["check", str(notebook)]) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err
+        assert (case.message if case.self_check == "refused" else "match no assignment") in err
+    else:
+        settings = SETTINGS | (case.settings or {})
+        report = cli.grade(notebook, tmp_path / "work",
+                           options=[f"--{key}={value}" for key, value in settings.items()])
+        cli.print_report(report)
+        shown = capsys.readouterr().out
+        if case.self_check == "other":  # graded as the assignment it belongs to
+            assert report.assignment == other.name, shown
+            assert report.score == other.max_score, shown
+        else:
+            assert report.assignment == assignment
+            assert (report.score, report.max_score) == (case.expected(a), a.max_score), shown
+            assert report.feedback.is_file()
+            if case.message:
+                assert case.message in feedback_text(report.feedback), shown
+    assert time.monotonic() - start < case.seconds, "the self-check took longer than its bound"
+    assert notebook.read_bytes() == before, "the self-check changed the learner's file"
+
+
+# ---- a class through nbgrader's exchange ---------------------------------------------------
+
+def student_id(name: str) -> str:
+    # One student with a space and non-ASCII letters in their id; the rest are named by case.
+    return "zoë maría" if name == "unicode_file_name" else name
+
+
+class Student:
+    """A simulated student: their own home, their own nbgrader config (naming them), the real
+    exchange. The students in ``CLI`` run the ``nbgrader`` command line with HOME set to their
+    home; the others run the same exchange classes in this process (an interpreter start per
+    command costs ~3 s of CPU, times 100 commands)."""
+
+    CLI = {"late", "renamed"}
+
+    def __init__(self, sid: str, home: Path, exchange: Path):
+        self.sid, self.home, self.exchange = sid, home, exchange
+        (home / ".jupyter").mkdir(parents=True, exist_ok=True)
+        (home / ".jupyter" / "nbgrader_config.py").write_text(
+            f"c = get_config()\nc.CourseDirectory.course_id = 'rlcourse'\n"
+            f"c.Exchange.root = {str(exchange)!r}\nc.CourseDirectory.student_id = {sid!r}\n"
+            "c.ExchangeSubmit.strict = True\n")
+
+    def act(self, command: str, check: bool = True) -> str | None:
+        """Run ``fetch_assignment``, ``submit`` or ``fetch_feedback``; the error, if it fails."""
+        if self.sid in self.CLI:
+            env = {k: v for k, v in ENV.items() if not k.startswith("JUPYTER")}
+            done = nbgrader(command, CLASS, cwd=self.home, env=dict(env, HOME=str(self.home)),
+                            check=check)
+            return None if done.returncode == 0 else done.stderr
+        from nbgrader.auth import Authenticator
+        from nbgrader.coursedir import CourseDirectory
+        from nbgrader.exchange import ExchangeError, ExchangeFactory
+        from traitlets.config import Config, PyFileConfigLoader
+
+        config = PyFileConfigLoader("nbgrader_config.py", str(self.home / ".jupyter")).load_config()
+        config.merge(Config({"CourseDirectory": {"assignment_id": CLASS}, "Exchange": {
+            "assignment_dir": str(self.home),
+            "cache": str(self.home / ".local" / "share" / "jupyter" / "nbgrader_cache")}}))
+        factory = ExchangeFactory(config=config)
+        action = {"fetch_assignment": factory.FetchAssignment, "submit": factory.Submit,
+                  "fetch_feedback": factory.FetchFeedback}[command]
+        try:
+            action(coursedir=CourseDirectory(config=config),
+                   authenticator=Authenticator(config=config), config=config).start()
+        except ExchangeError as error:
+            if check:
+                raise
+            return str(error)
+        return None
+
+
+@pytest.fixture(scope="module")
+def klass(tmp_path_factory) -> dict:
+    """A class of 34 students on ``CLASS``: release, fetch, fill, submit (one late resubmission,
+    one first refused for a renamed notebook), collect, autograde in two processes, feedback
+    released and fetched, grades exported."""
+    a = Assignment(CLASS)
+    base = tmp_path_factory.mktemp("class")
+    exchange = base / "exchange"
+    exchange.mkdir()
+    course = make_course(base / "course ñ", [CLASS], "\n".join([
+        f"c.Exchange.root = {str(exchange)!r}", CONFIG,
+        'c.LateSubmissionPlugin.penalty_method = "zero"']))
+    nbgrader("release_assignment", CLASS, cwd=course)
+
+    batch = [n for n, c in CASES.items() if c.batch and (LANDLOCK or not c.landlock)]
+    roster = {student_id(n): CASES[n].build(a) for n in batch}
+    roster["late"] = as_bytes(a.partly())
+    roster["renamed"] = as_bytes(a.partly())
+
+    homes = base / "homes"
+
+    def student(sid: str) -> Student:
+        return Student(sid, homes / sid, exchange)
+
+    def fetch_fill_submit(sid: str) -> str | None:
+        """What the student does; returns the error of a refused submission, if any."""
+        me = student(sid)
+        me.act("fetch_assignment")
+        target = me.home / CLASS / f"{CLASS}.ipynb"
+        target.write_bytes(roster[sid])
+        refused = None
+        if sid == "renamed":  # saved under another name: the strict submit refuses it
+            renamed = target.rename(target.with_name(f"{CLASS} (1).ipynb"))
+            refused = me.act("submit", check=False)
+            renamed.rename(target)
+        me.act("submit")
+        return refused
+
+    submits = {sid: fetch_fill_submit(sid) for sid in roster}
+
+    # The due date passes; one student resubmits afterwards, this time the full solution.
+    time.sleep(1.1)
+    with gradebook(course) as gb:
+        gb.update_or_create_assignment(CLASS, duedate=datetime.datetime.now(datetime.UTC)
+                                       .replace(tzinfo=None))
+    time.sleep(1.1)
+    late = student("late")
+    (late.home / CLASS / f"{CLASS}.ipynb").write_bytes(as_bytes(a.filled()))
+    late.act("submit")
+
+    nbgrader("collect", CLASS, cwd=course)
+    submitted = {sid: course / "submitted" / sid / CLASS / f"{CLASS}.ipynb" for sid in roster}
+    hashes = {sid: sha256(path) for sid, path in submitted.items()}
+
+    # Autograde in two processes, each excluding the other's half of the roster.
+    ids = sorted(roster)
+    halves = [ids[0::2], ids[1::2]]
+    start = time.monotonic()
+    runs = [subprocess.Popen([sys.executable, "-m", "nbgrader", "autograde", CLASS,
+                              f"--CourseDirectory.student_id_exclude={','.join(other)}"],
+                             cwd=course, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True) for other in reversed(halves)]
+    logs = [run.communicate(timeout=3600) for run in runs]
+    wall = time.monotonic() - start
+    print(f"\nautograded {len(roster)} students in 2 processes: {wall:.0f} s wall time")
+    for run, (_, err) in zip(runs, logs, strict=True):
+        assert run.returncode == 0, err[-4000:]
+
+    nbgrader("generate_feedback", CLASS, cwd=course)
+    nbgrader("release_feedback", CLASS, cwd=course)
+    for sid in roster:
+        student(sid).act("fetch_feedback")
+    nbgrader("export", cwd=course)
+    return {"assignment": a, "course": course, "roster": roster, "submits": submits,
+            "submitted": submitted, "hashes": hashes, "logs": [e for _, e in logs],
+            "wall": wall, "homes": homes, "batch": batch, "exchange": exchange}
+
+
+def expected_class_score(klass: dict, sid: str) -> float:
+    """The raw score (before a late penalty) of the student's collected submission."""
+    a = klass["assignment"]
+    if sid == "late":
+        return a.max_score  # the full solution, submitted after the due date
+    if sid == "renamed":
+        return a.expected({a.stubbed})
+    name = next(n for n in klass["batch"] if student_id(n) == sid)
+    return CASES[name].expected(a)
+
+
+class TestClassRoundTrip:
+    """A class of 34 students through nbgrader's exchange. The tests of a class share one
+    pytest-xdist worker (``--dist loadscope``), so the fixture runs once."""
+
+    def test_scores(self, klass):
+        got = scores(klass["course"], CLASS)
+        a = klass["assignment"]
+        want = {sid: (expected_class_score(klass, sid), a.max_score) for sid in klass["roster"]}
+        assert len(want) >= 30
+        assert got == want
+
+    def test_feedback_reaches_every_student(self, klass):
+        for sid in klass["roster"]:
+            instructor = klass["course"] / "feedback" / sid / CLASS / f"{CLASS}.html"
+            assert instructor.is_file(), sid
+            fetched = list((klass["homes"] / sid / CLASS / "feedback").glob(f"*/{CLASS}.html"))
+            assert fetched, f"{sid} fetched no feedback"
+            name = next((n for n in klass["batch"] if student_id(n) == sid), None)
+            if name and CASES[name].message:
+                assert CASES[name].message in feedback_text(fetched[-1]), sid
+
+    def test_gradebook_is_intact(self, klass):
+        check_gradebook(klass["course"], CLASS, set(klass["roster"]))
+        for log in klass["logs"]:
+            assert "database is locked" not in log
+            assert "There was an error processing" not in log
+
+    def test_submitted_files_are_unchanged(self, klass):
+        for sid, path in klass["submitted"].items():
+            assert sha256(path) == klass["hashes"][sid], sid
+        inbound = klass["exchange"] / "rlcourse" / "inbound"
+        # What the students handed in is still in the exchange, byte for byte.
+        for sid, data in klass["roster"].items():
+            if sid == "late":
+                continue
+            copies = [p for p in inbound.glob(f"{sid}+{CLASS}+*/{CLASS}.ipynb")]
+            assert any(p.read_bytes() == data for p in copies), sid
+
+    def test_refused_a_renamed_notebook(self, klass):
+        refused = klass["submits"]["renamed"]
+        assert refused and "missing notebooks" in refused, refused
+
+    def test_export(self, klass):
+        with open(klass["course"] / "grades.csv", newline="", encoding="utf-8") as f:
+            rows = {row["student_id"]: row for row in csv.DictReader(f)}
+        assert set(rows) == set(klass["roster"])
+        for sid, row in rows.items():
+            assert float(row["raw_score"]) == expected_class_score(klass, sid), sid
+            # penalty_method "zero": a late submission scores 0, the others keep their raw score
+            penalty = klass["assignment"].max_score if sid == "late" else 0.0
+            assert float(row["late_submission_penalty"]) == penalty, sid
+            assert float(row["score"]) == expected_class_score(klass, sid) - penalty, sid
+
+    def test_hostile_code_did_not_reach_the_grader(self, klass):
+        if not LANDLOCK:
+            pytest.skip("no Landlock: the hostile student was not run")
+        assert "owned" not in (klass["course"] / "gradebook.db").read_bytes().decode("latin-1")
+        graded = klass["course"] / "autograded" / "hostile" / CLASS / f"{CLASS}.ipynb"
+        errors = [o.ename for c in nbformat.read(graded, 4).cells for o in c.get("outputs", [])
+                  if o.output_type == "error"]
+        assert errors.count("PermissionError") >= 4, errors
+
+    def test_regrading_is_idempotent(self, klass):
+        course, before = klass["course"], scores(klass["course"], CLASS)
+        csv_before = (course / "grades.csv").read_text(encoding="utf-8")
+        skipped = nbgrader("autograde", CLASS, cwd=course)  # nothing new: everyone is skipped
+        assert "Skipping existing assignment" in skipped.stderr
+        again = ["os_exit", "redefined_helper", "deleted_tests", "partly_wrong"]
+        nbgrader("autograde", CLASS, "--force", *[f"--student={s}" for s in again][:1], cwd=course)
+        for sid in again[1:]:
+            nbgrader("autograde", CLASS, "--force", f"--student={sid}", cwd=course)
+        nbgrader("export", cwd=course)
+        assert scores(course, CLASS) == before
+        check_gradebook(course, CLASS, set(klass["roster"]))
+        assert (course / "grades.csv").read_text(encoding="utf-8") == csv_before
+
+    def test_late_resubmission(self, klass):
+        """nbgrader's policy: the newest submission is collected; it is late, and with
+        ``penalty_method = "zero"`` its penalty is its whole raw score. ``collect --before-duedate``
+        takes the last one that was on time instead, which is graded without penalty."""
+        course, a = klass["course"], klass["assignment"]
+        with gradebook(course) as gb:
+            late = gb.find_submission(CLASS, "late")
+            assert late.total_seconds_late > 0
+            assert (late.score, late.late_submission_penalty) == (a.max_score, a.max_score)
+        nbgrader("collect", CLASS, "--before-duedate", "--update", cwd=course)
+        nbgrader("autograde", CLASS, "--student=late", "--force", cwd=course)
+        with gradebook(course) as gb:
+            on_time = gb.find_submission(CLASS, "late")
+            assert on_time.total_seconds_late == 0
+            assert (on_time.score, on_time.late_submission_penalty) == (a.expected({a.stubbed}), 0)
+
+
+# ---- the other assignments: a representative subset in one batch ---------------------------
+
+class TestOtherAssignments:
+    """Every other assignment: the representative subset in one nbgrader batch (a unit of its
+    own for pytest-xdist, beside the self-checks and the class)."""
+
+    @pytest.mark.parametrize("assignment", [a for a in ASSIGNMENTS if a != CLASS])
+    def test_subset_batch(self, assignment, tmp_path):
+        a = Assignment(assignment)
+        course = make_course(tmp_path / "course", [assignment], CONFIG)
+        files = {}
+        for name in SUBSET:
+            path = course / "submitted" / name / assignment / f"{assignment}.ipynb"
+            path.parent.mkdir(parents=True)
+            path.write_bytes(CASES[name].build(a))
+            files[name] = (path, sha256(path))
+        nbgrader("autograde", assignment, cwd=course)
+        nbgrader("generate_feedback", assignment, cwd=course)
+        want = {n: (CASES[n].expected(a), a.max_score) for n in SUBSET}
+        assert scores(course, assignment) == want
+        check_gradebook(course, assignment, set(SUBSET))
+        for name, (path, digest) in files.items():
+            assert sha256(path) == digest
+            page = course / "feedback" / name / assignment / f"{assignment}.html"
+            assert CASES[name].message in feedback_text(page), name
