@@ -1,6 +1,7 @@
 format: jb-book
 root: intro
 chapters:
+- file: 01_q_learning
 - file: 02_policy_gradient
 - file: 03_actor_critic
 - file: 04_ppo

@@ -7,8 +7,8 @@ submission is graded correctly, explained in plain words, and cannot spoil anyon
   empty one, with a message that says why, instead of aborting the student's grading.
 - :class:`RestoreCells` (``OverwriteCells``): grade and solution flags, points and locked sources
   come back from the gradebook whatever the submission's metadata says; deleted test cells are
-  put back even when the cells around them were deleted too; cells claiming an unknown grade id
-  lose their nbgrader metadata (a learner cannot add a test worth points).
+  put back in their place, even when the cells around them were deleted too; cells claiming an
+  unknown grade id lose their nbgrader metadata (a learner cannot add a test worth points).
 - :class:`CheckSubmission`: a notebook of another assignment, or one whose code changes the
   grading machinery (redefines a helper the tests use, monkeypatches a library or the rlcourse
   reference, installs IPython hooks), is not run: every test scores 0 and the message says
@@ -35,13 +35,16 @@ from pathlib import Path
 from typing import Any
 
 import nbformat
+import zmq
+from IPython.core.inputtransformer2 import TransformerManager
 from jupyter_client.manager import AsyncKernelManager
 from jupyter_core.utils import run_sync
 from nbclient.exceptions import CellTimeoutError, DeadKernelError
 from nbconvert.exporters import NotebookExporter
 from nbformat.notebooknode import NotebookNode
 from nbgrader import utils
-from nbgrader.api import MissingEntry
+from nbgrader.api import Gradebook, MissingEntry
+from nbgrader.coursedir import CourseDirectory
 from nbgrader.preprocessors import Execute, NbGraderPreprocessor, OverwriteCells
 from traitlets import Bool, Integer
 
@@ -113,8 +116,7 @@ class ReadAnyNotebook(NotebookExporter):
     def from_filename(self, filename: str, resources: dict | None = None, **kw: Any):
         reason = unreadable(filename)
         if reason is None:
-            nb, resources = super().from_filename(filename, resources, **kw)
-            return nb, resources
+            return super().from_filename(filename, resources, **kw)
         self.log.warning("%s is not a readable notebook: %s", filename, reason)
         nb = nbformat.v4.new_notebook()
         _not_graded(nb, f"The submitted file {Path(filename).name} could not be read: {reason}. "
@@ -131,6 +133,21 @@ class ReadAnyNotebook(NotebookExporter):
 
 
 # ---- restoring the instructor's cells ------------------------------------------------------
+
+def _source_notebook(config: Any, assignment: str, notebook: str) -> NotebookNode | None:
+    """The instructor's notebook in the course's source directory, if it is there."""
+    coursedir = CourseDirectory(config=config)
+    path = Path(coursedir.format_path(coursedir.source_directory, ".", assignment),
+                f"{notebook}.ipynb")
+    return nbformat.read(path, as_version=4) if path.is_file() else None
+
+
+def _source_order(config: Any, assignment: str, notebook: str) -> list[str]:
+    """The grade ids of the instructor's notebook, in the order of its cells."""
+    nb = _source_notebook(config, assignment, notebook)
+    return [c.metadata["nbgrader"]["grade_id"] for c in nb.cells
+            if c.metadata.get("nbgrader", {}).get("grade_id")] if nb is not None else []
+
 
 class RestoreCells(OverwriteCells):
     """``OverwriteCells`` that also restores flags and survives deleted neighbours."""
@@ -162,9 +179,15 @@ class RestoreCells(OverwriteCells):
         return super().preprocess_cell(cell, resources, cell_index)
 
     def add_missing_grade_cells(self, nb: NotebookNode, resources: dict):
-        """Put every missing grade cell back after the nearest earlier cell that is present."""
+        """Put every missing grade cell back after the nearest earlier cell that is present.
+
+        "Earlier" as in the instructor's notebook: the gradebook does not keep the cells' order
+        (nbgrader's own version assumes it does), and a hidden test often uses what the visible
+        test before it defined.
+        """
         source = self.gradebook.find_notebook(self.notebook_id, self.assignment_id)
-        order = [c.name for c in source.source_cells]
+        order = _source_order(self.config, self.assignment_id, self.notebook_id) or [
+            c.name for c in source.source_cells]
         grade_cells = {c.name: c for c in source.grade_cells}
         solutions = {c.name for c in source.solution_cells}
 
@@ -178,12 +201,14 @@ class RestoreCells(OverwriteCells):
             if name not in grade_cells or position(name) is not None:
                 continue
             self.log.warning("Missing grade cell %s: adding it back", name)
-            cell = self.missing_cell_transform(source.source_cells[order.index(name)],
-                                               grade_cells[name].max_score,
-                                               is_solution=name in solutions)
-            earlier = [p for p in (position(n) for n in order[:order.index(name)])
-                       if p is not None]
-            nb.cells.insert(max(earlier) + 1 if earlier else len(nb.cells), cell)
+            cell = self.missing_cell_transform(
+                next(c for c in source.source_cells if c.name == name),
+                grade_cells[name].max_score, is_solution=name in solutions)
+            at = order.index(name)
+            earlier = [p for p in map(position, order[:at]) if p is not None]
+            later = [p for p in map(position, order[at + 1:]) if p is not None]
+            nb.cells.insert(max(earlier) + 1 if earlier else min(later) if later
+                            else len(nb.cells), cell)
         return nb, resources
 
 
@@ -249,8 +274,6 @@ def _forbidden_path(path: str) -> str | None:
 def _parse(source: str) -> ast.AST | None:
     """The cell as Python (IPython syntax such as magics translated), each node knowing its
     ``_parent``; None when it does not compile (then it cannot run either)."""
-    from IPython.core.inputtransformer2 import TransformerManager
-
     try:
         python = TransformerManager().transform_cell(source)
         tree = compile(python, "<cell>", "exec",
@@ -393,9 +416,6 @@ class CheckSubmission(NbGraderPreprocessor):
     def preprocess(self, nb: NotebookNode, resources: dict):
         if nb.metadata.get("rlcourse", {}).get(NOT_GRADED):
             return nb, resources
-        from nbgrader.api import Gradebook
-        from nbgrader.coursedir import CourseDirectory
-
         notebook, assignment = (resources["nbgrader"]["notebook"],
                                 resources["nbgrader"]["assignment"])
         with Gradebook(resources["nbgrader"]["db_url"]) as gradebook:
@@ -410,12 +430,9 @@ class CheckSubmission(NbGraderPreprocessor):
                         f"fetched for {assignment}, with your solutions in it.")
             return nb, resources
 
-        coursedir = CourseDirectory(config=self.config)
-        source_path = Path(coursedir.format_path(coursedir.source_directory, ".", assignment),
-                           f"{notebook}.ipynb")
-        trusted = [c.source for c in nbformat.read(source_path, 4).cells  # setup and tests
-                   if c.cell_type == "code" and not utils.is_solution(c)
-                   ] if source_path.is_file() else []
+        source = _source_notebook(self.config, assignment, notebook)
+        trusted = [c.source for c in source.cells  # the instructor's setup and tests
+                   if c.cell_type == "code" and not utils.is_solution(c)] if source else []
         locked = {c.source for c in nb.cells if utils.is_locked(c)}  # restored just before
         learner = []
         for i, cell in enumerate(nb.cells):
@@ -473,8 +490,6 @@ class LimitedKernelManager(AsyncKernelManager):
     scratch: Path | None = None
 
     def format_kernel_cmd(self, extra_arguments: list[str] | None = None) -> list[str]:
-        import zmq
-
         command = super().format_kernel_cmd(extra_arguments)
         self.context.setsockopt(zmq.MAXMSGSIZE, self.max_message_bytes)
         self.scratch = Path(tempfile.mkdtemp(prefix="rlcourse-kernel-"))

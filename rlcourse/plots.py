@@ -123,7 +123,8 @@ def cliff_paths(paths: dict[str, list[int]], shape: tuple[int, int] = (4, 12)):
     """Greedy paths on the CliffWalking grid (cliff in grey, start S, goal G), one colour each."""
     rows, cols = shape
     fig, ax = plt.subplots(figsize=(7.2, 2.8))
-    ax.add_patch(plt.Rectangle((0.5, rows - 1 - 0.5), cols - 2, 1, color="0.6"))
+    # Row 0 of the grid is drawn at the top: the cliff, row rows-1 between S and G, at y = 0.
+    ax.add_patch(plt.Rectangle((0.5, -0.5), cols - 2, 1, color="0.6"))
     ax.text((cols - 1) / 2, 0, "cliff (−100)", ha="center", va="center", color="white")
     for (label, path), offset in zip(paths.items(), np.linspace(-0.12, 0.12, len(paths)),
                                      strict=True):

@@ -300,6 +300,10 @@ def train_sac(env_id: str, total_steps: int, seed: int = 0, *, hidden: tuple[int
     ``callback(steps, model)`` runs every ``callback_every`` env steps (for diagnostics).
     """
     start = time.perf_counter()
+    if total_steps < 1 or batch_size < 1 or updates_per_step < 1 or learning_starts < 0:
+        raise ValueError(f"need total_steps, batch_size, updates_per_step >= 1 and "
+                         f"learning_starts >= 0; got {total_steps=}, {batch_size=}, "
+                         f"{updates_per_step=}, {learning_starts=}")
     rng = seed_everything(seed)
     env = gym.make(env_id)
     if not isinstance(env.action_space, gym.spaces.Box):
@@ -343,7 +347,7 @@ def train_sac(env_id: str, total_steps: int, seed: int = 0, *, hidden: tuple[int
                 action = rng.uniform(-1.0, 1.0, act_dim).astype(np.float32)
             else:
                 with torch.no_grad():  # acting needs no graph
-                    mean, log_std = actor(torch.as_tensor(obs))
+                    mean, log_std = actor(torch.as_tensor(obs, dtype=torch.float32))
                     action = torch.tanh(mean + log_std.exp() * torch.randn_like(mean)).numpy()
             next_obs, reward, terminated, truncated, _ = env.step(action * scale + offset)
             row = buffer[(step - 1) % capacity]

@@ -94,9 +94,8 @@ def test_search_finds_bellman(browser, server):
     page, problems = open_page(browser, f"{server}/search.html?q=Bellman")
     page.wait_for_selector("#search-results ul li, ul.search li", timeout=15_000)
     hits = page.evaluate("[...document.querySelectorAll('ul.search li a')].map(a => a.href)")
-    # The Bellman equation is Chapter 1's first answer; while Chapter 1 is out of the book, any
-    # chapter that uses it must be found.
-    expected = "01_q_learning" if "01_q_learning" in chapter_pages() else ""
-    assert any(expected in h for h in hits) and hits, f"search for Bellman found {hits}"
+    # The Bellman equation is Chapter 1's first answer.
+    expected = "01_q_learning"
+    assert any(expected in h for h in hits), f"search for Bellman found {hits}"
     assert problems["console"] == [] and problems["external"] == []
     page.close()

@@ -495,6 +495,25 @@ def test_dqn_is_seeded_and_returns_the_contract():
     assert a.info["wall_time"] > 0 and len(a.info["losses"]) == (1500 - 500) // 64 + 1
 
 
+def test_dqn_acts_greedily_in_its_network():
+    result = ql.train_dqn("CartPole-v1", 1500, seed=0, **SMALL_DQN)
+    observations = np.random.default_rng(0).normal(0, 0.5, (200, 4)).astype(np.float32)
+    with torch.no_grad():
+        greedy = result.model(torch.from_numpy(observations)).argmax(1).tolist()
+    assert [result.act(o) for o in observations] == greedy
+    assert len(set(greedy)) == 2  # a trained net that does not always push the same way
+
+
+def test_dqn_accepts_a_buffer_whose_sample_returns_a_plain_tuple():
+    class TupleBuffer(ql.ReplayBuffer):
+        def sample(self, batch_size):
+            return tuple(super().sample(batch_size))
+
+    a = ql.train_dqn("CartPole-v1", 800, seed=1, buffer_cls=TupleBuffer, **SMALL_DQN)
+    b = ql.train_dqn("CartPole-v1", 800, seed=1, **SMALL_DQN)
+    assert a.info["losses"] == b.info["losses"]
+
+
 def test_dqn_plugs_in_the_target_function_and_feeds_the_online_values_for_double():
     calls = []
 
@@ -521,10 +540,13 @@ def test_dqn_without_a_target_network_bootstraps_from_the_online_network():
     assert calls and all(calls)
 
 
-def test_dqn_learns_cartpole_at_a_small_budget():
-    # Random actions score about 22; at 20k steps seed 0 reaches about 170 (the 50k check below
-    # is the strict one), so this asserts clear learning, not a solved task.
-    result = ql.train_dqn("CartPole-v1", 20_000, seed=0)
+# The exercise's training check: Double DQN, 15k steps, a training round every 128 steps.
+EXERCISE_DQN = dict(double=True, train_freq=128, gradient_steps=64, target_update_interval=64)
+
+
+def test_double_dqn_learns_cartpole_at_the_exercise_budget():
+    result = ql.train_dqn("CartPole-v1", 15_000, seed=0, **EXERCISE_DQN)
+    # A random policy balances ~22 steps; the exercise asks for a mean of 100.
     assert core.evaluate("CartPole-v1", result.act, episodes=10).mean() >= 100
 
 
@@ -532,3 +554,10 @@ def test_dqn_solves_cartpole_in_50k_steps():
     """The issue's acceptance check: mean greedy return ≥ 475 over 20 episodes, default seed."""
     result = ql.train_dqn("CartPole-v1", 50_000, seed=0)
     assert core.evaluate("CartPole-v1", result.act, episodes=20).mean() >= 475
+
+
+def test_agents_reject_the_wrong_kind_of_env():
+    with pytest.raises(ValueError, match="Discrete"):
+        ql.train_q_learning("CartPole-v1", 10)
+    with pytest.raises(ValueError, match="Box"):
+        ql.train_dqn("FrozenLake-v1", 10)

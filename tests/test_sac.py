@@ -230,9 +230,11 @@ def test_train_sac_is_seeded_and_keeps_targets_out_of_the_gradient():
     assert len(a.history) == 2 and a.history[0] == (200, pytest.approx(a.history[0][1]))
 
 
-def test_train_sac_rejects_discrete_actions():
+def test_train_sac_rejects_discrete_actions_and_bad_budgets():
     with pytest.raises(ValueError, match="Box action space"):
         sac.train_sac("CartPole-v1", 10, progress=False)
+    with pytest.raises(ValueError, match="updates_per_step"):
+        sac.train_sac("Pendulum-v1", 10, updates_per_step=0, progress=False)
 
 
 def test_automatic_temperature_follows_the_entropy_gap():
@@ -245,13 +247,12 @@ def test_automatic_temperature_follows_the_entropy_gap():
     np.testing.assert_allclose(fixed.info["alpha"], 0.2, rtol=1e-6)
 
 
-def test_sac_learns_pendulum_at_a_small_budget():
-    result = sac.train_sac("Pendulum-v1", 6000, seed=0, progress=False)
+def test_sac_solves_pendulum_in_10_000_steps():
+    result = sac.train_sac("Pendulum-v1", 10_000, seed=0, progress=False)
     returns = evaluate("Pendulum-v1", result.act, episodes=10)
-    # A random policy scores about -1200 here. At 6,000 steps seed 0 swings up and holds the
-    # pendulum from most starts (about -120) but not yet from all (mean about -535); the
-    # 20,000-step target of -200 is the benchmarks' job.
-    assert returns.mean() > -700, returns
+    # Random torques score about -1200; a swing-up that holds the pendulum from every start,
+    # above -200 (at 6,000 steps it still fails from some starts).
+    assert returns.mean() > -200, returns
 
 
 def test_sac_learns_to_reach_and_broken_rules_do_not():
