@@ -38,6 +38,7 @@ class TestRow:
     score: float
     max_score: float
     message: str
+    manual: bool = False  # a written answer: the instructor grades it by hand, later
 
     @property
     def passed(self) -> bool:
@@ -53,11 +54,18 @@ class Report:
 
     @property
     def score(self) -> float:
-        return sum(r.score for r in self.rows)
+        """Points earned in the autograded tests."""
+        return sum(r.score for r in self.rows if not r.manual)
 
     @property
     def max_score(self) -> float:
-        return sum(r.max_score for r in self.rows)
+        """Points the autograded tests can give."""
+        return sum(r.max_score for r in self.rows if not r.manual)
+
+    @property
+    def manual_points(self) -> float:
+        """Points of the written answers, which the instructor grades by hand."""
+        return sum(r.max_score for r in self.rows if r.manual)
 
 
 def course_root() -> Path:
@@ -164,7 +172,8 @@ def grade(notebook: Path, workdir: Path, timeout: float = 600,
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
         submission = gradebook.find_submission_notebook(assignment, assignment, STUDENT)
         rows = [TestRow(g.name, float(g.score), float(g.max_score),
-                        _cell_message(cells[g.name]) if g.name in cells else "cell missing")
+                        _cell_message(cells[g.name]) if g.name in cells else "cell missing",
+                        manual=bool(g.needs_manual_grade))
                 for g in sorted(submission.grades, key=lambda g: list(cells).index(g.name)
                                 if g.name in cells else len(cells))]
     feedback = course / "feedback" / STUDENT / assignment / f"{assignment}.html"
@@ -180,14 +189,18 @@ def print_report(report: Report) -> None:
     width = max(len(r.grade_id) for r in report.rows)
     print(f"{'test':<{width}}  points      result  message")
     for r in report.rows:
-        verdict = "pass" if r.passed else "FAIL"
+        verdict = "later" if r.manual else "pass" if r.passed else "FAIL"
         first, *rest = (r.message or "").splitlines() or [""]
+        if r.manual:
+            first, rest = "a written answer: your instructor grades it by hand", []
         if first.startswith(WHOLE_NOTEBOOK):
             first, rest = first.split(":", 1)[0] + " (see above)", []
         print(f"{r.grade_id:<{width}}  {r.score:>4g} / {r.max_score:<4g}  {verdict:<6}  {first}")
         for line in rest[:8]:
             print(f"{'':<{width}}  {'':11}  {'':6}  {line}")
-    print(f"{'total':<{width}}  {report.score:>4g} / {report.max_score:<4g}")
+    pending = (f"  (autograded; + {report.manual_points:g} points of written answers, graded "
+               "by hand)" if report.manual_points else "")
+    print(f"{'total':<{width}}  {report.score:>4g} / {report.max_score:<4g}{pending}")
     print(f"feedback (a copy in a temporary course; your notebook is unchanged): "
           f"{report.feedback}")
 

@@ -120,6 +120,11 @@ def test_self_check_gives_the_instructors_score(graded, student, tmp_path):
     notebook = ROOT / STUDENTS[student] / a / f"{a}.ipynb"
     before = notebook.read_bytes()
     report = cli.grade(notebook, tmp_path)
-    assert (report.score, report.max_score) == graded["scores"][student]
+    # Written answers wait for the instructor: the self-check lists them apart and they count 0
+    # of their points in the gradebook until graded by hand.
+    score, max_score = graded["scores"][student]
+    assert (report.score, report.max_score + report.manual_points) == (score, max_score)
+    pending = {g["name"] for g in graded["grades"][student] if g["pending"]}
+    assert {r.grade_id for r in report.rows if r.manual} == pending
     assert report.feedback.is_file()
     assert notebook.read_bytes() == before, "the self-check changed the learner's file"

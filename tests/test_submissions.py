@@ -98,10 +98,11 @@ def test_self_check(assignment, name, tmp_path, capsys):
         shown = capsys.readouterr().out
         if case.self_check == "other":  # graded as the assignment it belongs to
             assert report.assignment == other.name, shown
-            assert report.score == other.max_score, shown
+            assert report.score + report.manual_points == other.max_score, shown
         else:
             assert report.assignment == assignment
-            assert (report.score, report.max_score) == (case.expected(a), a.max_score), shown
+            assert (report.score, report.max_score + report.manual_points) == (
+                case.expected(a), a.max_score), shown
             assert report.feedback.is_file()
             if case.message:
                 assert case.message in feedback_text(report.feedback), shown
