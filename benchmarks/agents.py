@@ -53,6 +53,14 @@ class Task:
     show: tuple[str, ...] = ()
 
 
+# rl-zoo hyperparams/dqn.yml, CartPole-v1, in each library's names (the network apart).
+DQN_ZOO = dict(lr=2.3e-3, anneal_lr=False, batch_size=64, buffer_size=100_000,
+               learning_starts=1_000, gamma=0.99, train_freq=256, gradient_steps=128,
+               target_update_interval=128, exploration_fraction=0.16, epsilon_end=0.04)
+SB3_DQN_ZOO = dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000,
+                   learning_starts=1_000, gamma=0.99, target_update_interval=10, train_freq=256,
+                   gradient_steps=128, exploration_fraction=0.16, exploration_final_eps=0.04)
+
 TASKS: dict[str, Task] = {
     # rl-zoo hyperparams/ppo.yml, CartPole-v1 (tuned).
     "ppo": Task(
@@ -66,23 +74,28 @@ TASKS: dict[str, Task] = {
         note="rl-zoo's tuned CartPole-v1 values for both (8 envs, 32 steps, batch 256, 20 "
              "epochs, γ 0.98, λ 0.8, lr and clip linear from 0.001 and 0.2, no entropy bonus); "
              "64-64 tanh actor and critic in both."),
-    # rl-zoo hyperparams/dqn.yml, CartPole-v1 ("almost tuned").
+    # rl-zoo hyperparams/dqn.yml, CartPole-v1 ("almost tuned"), network included.
     "dqn": Task(
-        "DQN, CartPole-v1", "CartPole-v1", 50_000, 475.0, "rlcourse.q_learning:train_dqn", "DQN",
-        rlcourse_hp=dict(lr=2.3e-3, anneal_lr=False, batch_size=64, buffer_size=100_000,
-                         learning_starts=1_000, gamma=0.99, train_freq=256, gradient_steps=128,
-                         target_update_interval=128, exploration_fraction=0.16,
-                         epsilon_end=0.04, hidden=(256, 256)),
-        sb3_hp=dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000,
-                    learning_starts=1_000, gamma=0.99, target_update_interval=10,
-                    train_freq=256, gradient_steps=128, exploration_fraction=0.16,
-                    exploration_final_eps=0.04, policy_kwargs={"net_arch": [256, 256]}),
+        "DQN, CartPole-v1, 256-256 net", "CartPole-v1", 50_000, 475.0,
+        "rlcourse.q_learning:train_dqn", "DQN",
+        rlcourse_hp=dict(DQN_ZOO, hidden=(256, 256)),
+        sb3_hp=dict(SB3_DQN_ZOO, policy_kwargs={"net_arch": [256, 256]}),
         target_ratio=0.5,
-        note="rl-zoo's CartPole-v1 values for both (lr 2.3e-3, batch 64, buffer 100k, learning "
-             "starts 1000, γ 0.99, 128 gradient steps every 256 env steps, ε to 0.04 over 16 %, "
-             "256-256 ReLU net). SB3 counts `target_update_interval=10` in env steps, rlcourse "
-             "in gradient steps: with training every 256 env steps both copy the target network "
-             "once per training round."),
+        note="rl-zoo's CartPole-v1 values for both, network included (lr 2.3e-3, batch 64, "
+             "buffer 100k, learning starts 1000, γ 0.99, 128 gradient steps every 256 env "
+             "steps, ε to 0.04 over 16 %, 256-256 ReLU net). SB3 counts "
+             "`target_update_interval=10` in env steps, rlcourse in gradient steps: with "
+             "training every 256 env steps both copy the target network once per round."),
+    # The same, with the network train_dqn uses by default: one hidden layer of 256.
+    "dqn_256": Task(
+        "DQN, CartPole-v1, 256 net", "CartPole-v1", 50_000, 475.0,
+        "rlcourse.q_learning:train_dqn", "DQN",
+        rlcourse_hp=dict(DQN_ZOO, hidden=(256,)),
+        sb3_hp=dict(SB3_DQN_ZOO, policy_kwargs={"net_arch": [256]}),
+        target_ratio=0.5,
+        note="As above, with one hidden layer of 256 ReLUs in both: `train_dqn`'s default, "
+             "which solves CartPole-v1 as reliably in our runs at half the cost per gradient "
+             "step (no 256×256 matrix product, a quarter of Adam's parameters)."),
     # rl-zoo hyperparams/a2c.yml, CartPole-v1: only n_envs and ent_coef are set there.
     "a2c": Task(
         "A2C, CartPole-v1, 8 envs", "CartPole-v1", 200_000, 475.0,

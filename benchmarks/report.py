@@ -33,8 +33,10 @@ TIME_TO_THRESHOLD = (
     f"first env step at which the mean of the last {WINDOW} training-episode returns reaches the "
     f"threshold, times the run's measured seconds per env step (wall time / budget). Training "
     f"episodes include exploration (DQN's ε-greedy, the stochastic policies), so it is a "
-    f"conservative measure, and equally so for both. A run that never gets there counts as "
-    f"never (∞) in the median.")
+    f"conservative measure, and equally so for both. A run whose training curve never gets "
+    f"there but whose final policy does (mean deterministic return over the evaluation "
+    f"episodes at or above the threshold) is known to meet it only at the end: its time is its "
+    f"whole wall time. A run that meets it in neither way counts as never (∞) in the median.")
 
 
 # ---- the numbers of one run ---------------------------------------------------------------------
@@ -64,10 +66,13 @@ def run_numbers(run: dict[str, Any], threshold: float) -> dict[str, float]:
     """Wall time, env steps/s, final mean return and time to threshold of one saved run."""
     wall, budget = run["wall_s"], run["budget"]
     step = threshold_step(run["history"], threshold)
+    final = statistics.fmean(run["final_returns"])
+    if step is None and final >= threshold:
+        step = budget  # the training curve never showed it; the final policy does
     return {
         "wall_s": wall,
         "steps_per_s": budget / wall,
-        "final_return": statistics.fmean(run["final_returns"]),
+        "final_return": final,
         "time_to_threshold_s": NEVER if step is None else step * wall / budget,
     }
 

@@ -56,6 +56,15 @@ def test_run_numbers_scale_the_threshold_step_by_seconds_per_step():
     assert report.run_numbers(run, 475)["time_to_threshold_s"] == pytest.approx(10.0)
 
 
+def test_a_final_policy_above_the_threshold_counts_at_the_end_of_the_run():
+    # Exploration kept every training episode below 475; the greedy policy scores 490.
+    run = {"wall_s": 20.0, "budget": 10_000, "final_returns": [480.0, 500.0],
+           "history": episodes(*[300.0] * 30, length=300)}
+    assert report.run_numbers(run, 475)["time_to_threshold_s"] == pytest.approx(20.0)
+    run["final_returns"] = [400.0, 500.0]  # mean 450: not met in either way
+    assert report.run_numbers(run, 475)["time_to_threshold_s"] == INF
+
+
 # ---- spreads, ratios, formatting ----------------------------------------------------------------
 
 
@@ -216,6 +225,9 @@ def test_tasks_match_the_issue():
     assert (t["dqn"].budget, t["dqn"].threshold) == (50_000, 475)
     assert (t["sac"].budget, t["sac"].threshold, t["sac"].env_id) == (20_000, -200, "Pendulum-v1")
     assert t["a2c"].threshold == 475 and t["a2c"].n_envs == 8
+    for name in ("dqn", "dqn_256"):  # one network for both libraries in each DQN comparison
+        hidden = list(t[name].rlcourse_hp["hidden"])
+        assert t[name].sb3_hp["policy_kwargs"]["net_arch"] == hidden
 
 
 def test_zoo_linear_schedules_become_sb3_schedules():
