@@ -8,3 +8,4 @@ chapters:
 - file: 05_sac
 - file: 06_gradient_flow
 - file: 07_big_picture
+- file: appendix_speed

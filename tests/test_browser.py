@@ -6,13 +6,16 @@ typeset by the locally served MathJax, every image loads, and the search page fi
 
 from __future__ import annotations
 
+import base64
 import functools
 import http.server
+import io
 import threading
 from pathlib import Path
 
 import pytest
 import yaml
+from PIL import Image
 from playwright.sync_api import sync_playwright
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -22,8 +25,13 @@ FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
 
 
 def chapter_pages() -> list[str]:
+    """Every page of the book: the intro, the chapters (01_… to 07_…), the appendix."""
     toc = yaml.safe_load((ROOT / "book" / "_toc.yml").read_text())
     return [toc["root"]] + [entry["file"] for entry in toc.get("chapters") or []]
+
+
+def is_chapter(name: str) -> bool:
+    return name[:2].isdigit()
 
 
 class QuietHandler(http.server.SimpleHTTPRequestHandler):
@@ -84,7 +92,7 @@ def test_page_renders_offline(browser, server, name):
     assert problems["external"] == [], f"{name}: requests left the machine {problems['external']}"
     assert untypeset == [], f"{name}: {len(untypeset)} of {maths} formulas not typeset"
     assert broken_images == [], f"{name}: images that did not load {broken_images}"
-    if name != "intro":
+    if is_chapter(name):
         assert maths > 0, f"{name}: a chapter without a single formula?"
         assert page.evaluate("document.images.length") > 0, f"{name}: no figure on the page"
     page.close()
@@ -97,5 +105,21 @@ def test_search_finds_bellman(browser, server):
     # The Bellman equation is Chapter 1's first answer.
     expected = "01_q_learning"
     assert any(expected in h for h in hits), f"search for Bellman found {hits}"
+    assert problems["console"] == [] and problems["external"] == []
+    page.close()
+
+
+
+def test_the_arm_animation_plays(browser, server):
+    """Chapter 5's trained arm is an animated GIF inside the page: the browser decodes it, and it
+    has many frames (a single still frame would be a broken animation)."""
+    page, problems = open_page(browser, f"{server}/05_sac.html")
+    gif = page.locator("img[alt^='ArmReach-v0']")
+    assert gif.count() == 1, "no animation of the arm on the SAC page"
+    assert gif.evaluate("i => i.complete && i.naturalWidth > 0"), "the animation did not load"
+    src = gif.get_attribute("src")
+    assert src.startswith("data:image/gif;base64,")
+    with Image.open(io.BytesIO(base64.b64decode(src.split(",", 1)[1]))) as image:
+        assert image.is_animated and image.n_frames > 100, image.n_frames
     assert problems["console"] == [] and problems["external"] == []
     page.close()
