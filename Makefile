@@ -37,11 +37,10 @@ test: $(BIN)/.installed lint book
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the test suite is missing"; fi; \
 	exit $$rc
 
-# Grading that holds (tests/test_submissions.py): every bad submission of the corpus through
-# `rlcourse check`, and a 34-student class through nbgrader's exchange. Minutes of autograding,
-# so a target of its own (not yet part of .ci/run: its run time on CI is still to be measured).
+# Grading that holds (tests/test_submissions.py, part of `make test`) alone: every bad submission
+# of the corpus through `rlcourse check` and nbgrader, and a 34-student class through the exchange.
 test-grading: $(BIN)/.installed
-	RLCOURSE_GRADING=1 $(BIN)/pytest -n 2 --dist loadscope -q tests/test_submissions.py
+	$(BIN)/pytest -n 2 --dist loadgroup -q tests/test_submissions.py
 
 # Regenerate every learner release in exercises/ from its nbgrader source in solutions/.
 exercises: $(BIN)/.installed

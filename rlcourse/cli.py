@@ -4,12 +4,14 @@ The learner's file is only read. A temporary nbgrader course directory gets the 
 source (``solutions/<assignment>/``, hidden tests included) and a copy of the notebook as the
 submission of a student ``self``; then the real ``nbgrader generate_assignment``, ``autograde``
 and ``generate_feedback`` run there. The score comes from that course's gradebook, so it is the
-instructor's score by construction.
+instructor's score by construction. The generated assignment is kept in ``~/.cache/rlcourse/``
+for the next check, under a digest of the source, the config and nbgrader's version.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import shutil
 import subprocess
@@ -136,6 +138,47 @@ def _cell_message(cell: nbformat.NotebookNode) -> str:
     return ""
 
 
+def cache_dir() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rlcourse" / "check"
+
+
+def _source_digest(root: Path, assignment: str) -> str:
+    """What ``generate_assignment`` makes depends on: the source, the config, nbgrader."""
+    import nbgrader
+
+    digest = hashlib.sha256(nbgrader.__version__.encode())
+    for path in [root / "nbgrader_config.py",
+                 *sorted(p for p in (root / "solutions" / assignment).rglob("*") if p.is_file())]:
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def prepared_course(root: Path, assignment: str, timeout: float = 600) -> Path:
+    """A course directory in which ``assignment`` is generated (its gradebook knows the cells),
+    made once per version of the source and reused: generating costs seconds per check."""
+    prepared = cache_dir() / f"{assignment}-{_source_digest(root, assignment)}"
+    if (prepared / "gradebook.db").is_file():
+        return prepared
+    prepared.parent.mkdir(parents=True, exist_ok=True)
+    building = Path(tempfile.mkdtemp(prefix=f".{assignment}-", dir=prepared.parent))
+    try:
+        shutil.copytree(root / "solutions" / assignment, building / "solutions" / assignment)
+        shutil.copy(root / "nbgrader_config.py", building / "nbgrader_config.py")
+        done = _nbgrader(["generate_assignment", assignment, "--force"], building, timeout)
+        if done.returncode != 0:
+            raise CheckError(f"could not prepare the assignment {assignment}:\n"
+                             f"{done.stderr[-2000:]}")
+        if prepared.exists() and not (prepared / "gradebook.db").is_file():
+            shutil.rmtree(prepared, ignore_errors=True)  # a broken copy (say, emptied by hand)
+        try:
+            building.rename(prepared)  # atomic: a check running at the same time sees all or none
+        except OSError:  # another check made it first; it is the same
+            pass
+    finally:
+        shutil.rmtree(building, ignore_errors=True)
+    return prepared
+
+
 def grade(notebook: Path, workdir: Path, timeout: float = 600,
           options: Sequence[str] = ()) -> Report:
     """Grade a copy of ``notebook`` in a fresh course directory under ``workdir``.
@@ -147,12 +190,7 @@ def grade(notebook: Path, workdir: Path, timeout: float = 600,
     nb = read_notebook(notebook)
     assignment = find_assignment(nb, notebook, root)
     course = workdir / "course"
-    shutil.copytree(root / "solutions" / assignment, course / "solutions" / assignment)
-    shutil.copy(root / "nbgrader_config.py", course / "nbgrader_config.py")
-
-    done = _nbgrader(["generate_assignment", assignment, "--force"], course, timeout)
-    if done.returncode != 0:
-        raise CheckError(f"could not prepare the assignment {assignment}:\n{done.stderr[-2000:]}")
+    shutil.copytree(prepared_course(root, assignment, timeout), course)
     submitted = course / "submitted" / STUDENT / assignment
     submitted.mkdir(parents=True)
     shutil.copy(notebook, submitted / f"{assignment}.ipynb")

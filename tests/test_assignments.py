@@ -128,3 +128,22 @@ def test_self_check_gives_the_instructors_score(graded, student, tmp_path):
     assert {r.grade_id for r in report.rows if r.manual} == pending
     assert report.feedback.is_file()
     assert notebook.read_bytes() == before, "the self-check changed the learner's file"
+
+
+def test_self_check_generates_an_assignment_once_per_version_of_its_source(tmp_path,
+                                                                             monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    root = tmp_path / "course"
+    root.mkdir()
+    shutil.copy(ROOT / "nbgrader_config.py", root / "nbgrader_config.py")
+    shutil.copytree(ROOT / "solutions" / "policy_gradient", root / "solutions" / "policy_gradient")
+    first = cli.prepared_course(root, "policy_gradient")
+    assert (first / "gradebook.db").is_file()
+    stamp = (first / "gradebook.db").stat().st_mtime_ns
+    assert cli.prepared_course(root, "policy_gradient") == first  # reused, not regenerated
+    assert (first / "gradebook.db").stat().st_mtime_ns == stamp
+    source = root / "solutions" / "policy_gradient" / "policy_gradient.ipynb"
+    source.write_text(source.read_text(encoding="utf-8").replace("REINFORCE", "REINFORCE "),
+                      encoding="utf-8")
+    second = cli.prepared_course(root, "policy_gradient")  # an edited source: made anew
+    assert second != first and (second / "gradebook.db").is_file()

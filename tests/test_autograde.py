@@ -1,7 +1,7 @@
 """The pieces of hardened grading on their own: the tampering check and the kernel sandbox.
 
 The whole pipeline (bad submissions through ``rlcourse check`` and a class through nbgrader's
-exchange) is tested in ``test_submissions.py`` (``make test-grading``).
+exchange) is tested in ``test_submissions.py``.
 """
 
 from __future__ import annotations
@@ -206,7 +206,7 @@ def test_a_huge_file_is_refused_unread_and_a_notebook_is_readable(tmp_path):
 
 @pytest.mark.parametrize("assignment", ASSIGNMENTS)
 def test_every_bad_submission_can_be_made_from_every_assignment(assignment):
-    """The corpus of ``make test-grading`` applies to this assignment: every case builds, and
+    """The corpus of ``test_submissions.py`` applies to this assignment: every case builds, and
     the partly solved notebook it starts from scores strictly between 0 and full marks (so that
     tampering with it could gain points, and breaking more of it could lose some)."""
     a = Assignment(assignment)

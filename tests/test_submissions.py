@@ -10,8 +10,8 @@ normally, the submitted file is unchanged and the gradebook is consistent.
 Cost: the full corpus runs on one assignment (``CLASS``, the one that autogrades fastest), a
 representative subset (``SUBSET``, ``SELF_CHECK_SUBSET``) on every other assignment. Solution
 cells get 15 s here instead of 60 (``SETTINGS``) so that the infinite-loop cases end sooner;
-test cells keep the course's 120 s. This takes minutes, so it runs in ``make test-grading``
-(``RLCOURSE_GRADING=1``), not in ``make test``.
+test cells keep the course's 120 s. It takes minutes of autograding (`make test` runs it;
+`make test-grading` runs this file alone).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import csv
 import datetime
 import hashlib
 import html
-import os
 import re
 import subprocess
 import sys
@@ -33,10 +32,6 @@ from course import ENV, check_gradebook, gradebook, make_course, nbgrader, score
 from submissions import CASES, Assignment, as_bytes, assignments
 
 from rlcourse import cli, sandbox
-
-if os.environ.get("RLCOURSE_GRADING") != "1":
-    pytest.skip("grading corpus and class round trip: run `make test-grading`",
-                allow_module_level=True)
 
 ASSIGNMENTS = assignments()
 # The class and the full corpus use the assignment that autogrades fastest.
@@ -251,9 +246,10 @@ def expected_class_score(klass: dict, sid: str) -> float:
     return CASES[name].expected(a)
 
 
+@pytest.mark.xdist_group("class_round_trip")
 class TestClassRoundTrip:
-    """A class of 34 students through nbgrader's exchange. The tests of a class share one
-    pytest-xdist worker (``--dist loadscope``), so the fixture runs once."""
+    """A class of 34 students through nbgrader's exchange. The tests of the class share one
+    pytest-xdist worker (``--dist loadgroup``), so the fixture runs once."""
 
     def test_scores(self, klass):
         got = scores(klass["course"], CLASS)
