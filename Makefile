@@ -58,11 +58,13 @@ lock:
 # Side-by-side benchmarks, not part of `make test`: run them on an otherwise idle machine. Each
 # prints its table, saves JSON in benchmarks/results/ and regenerates book/appendix_speed.md.
 # Options go in BENCH_ARGS, e.g. make bench BENCH_ARGS="--seeds 5 --tasks ppo,sac".
-# bench: rlcourse's agents against Stable-Baselines3 (the `bench` extra), interleaved by seed.
+# bench: rlcourse's agents against Stable-Baselines3 (the `bench` extra), interleaved by seed;
+# then a cProfile run of each library on every task whose target was missed.
 bench: $(BIN)/.installed
 	$(BIN)/python -c "import stable_baselines3" 2>/dev/null || \
 	  $(BIN)/pip install --quiet -c requirements.lock -e '.[dev,bench]'
 	$(BIN)/python -m benchmarks $(BENCH_ARGS)
+	$(BIN)/python -m benchmarks.profile
 
 # bench-course: the book's cold build and warm rebuild, each chapter, autograding each assignment.
 bench-course: $(BIN)/.installed

@@ -245,12 +245,42 @@ class Unavailable(Exception):
     """What a run needs does not exist (yet): the message says what."""
 
 
+def _function_name(key: tuple[str, int, str]) -> str:
+    """A cProfile entry as a reader knows it: ``torch._C._nn.linear``, ``optim/adam.py:step``."""
+    file, _, name = key
+    if file == "~":  # a built-in: most of torch's kernels are reached through these
+        return name.removeprefix("<built-in method ").removeprefix("<method ").rstrip(">")
+    return f"{Path(file).parent.name}/{Path(file).name}:{name}"
+
+
+def profiled(run, task: Task, seed: int, budget: int, top: int = 12) -> dict[str, Any]:
+    """One run under cProfile, after a short one outside it: its wall time and the ``top``
+    functions by self time."""
+    import cProfile
+    import pstats
+
+    run(task, seed, min(budget, 1_000))  # imports and first calls are not the run's cost
+    profiler = cProfile.Profile()
+    profiler.enable()
+    result = run(task, seed, budget)
+    profiler.disable()
+    stats = pstats.Stats(profiler).stats
+    total = sum(entry[2] for entry in stats.values())
+    rows = sorted(((key, entry[1], entry[2]) for key, entry in stats.items()),
+                  key=lambda row: -row[2])[:top]
+    return {"wall_s": result["wall_s"], "profiled_s": total,
+            "top": [{"function": _function_name(key), "calls": calls, "self_s": self_s}
+                    for key, calls, self_s in rows]}
+
+
 def worker(job: dict[str, Any]) -> dict[str, Any]:
     _prepare_process()
     if job["kind"] == "env_rate":
         return env_rate(job["env_id"], job["n_envs"], job["steps"])
     task = TASKS[job["task"]]
     run = run_rlcourse if job["library"] == "rlcourse" else run_sb3
+    if job["kind"] == "profile":
+        return profiled(run, task, job["seed"], job["budget"])
     return run(task, job["seed"], job["budget"])
 
 

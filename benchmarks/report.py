@@ -360,6 +360,26 @@ def describe_run(meta: dict[str, Any], extra: Sequence[str] = ()) -> str:
     return "\n".join(lines)
 
 
+def profiles_markdown(results: dict[str, Any]) -> str:
+    """Per profiled run: the functions with the most self time, and their share of the run."""
+    profiles = [p for p in results.get("profiles", []) if not p.get("error")]
+    if not profiles:
+        return ""
+    out = ["Where the time goes in the tasks whose target was missed: one run per library "
+           "(seed 0, full budget) under cProfile, the functions with the most self time. "
+           "Built-ins such as `torch._C._nn.linear` or `run_backward` are torch's kernels; "
+           "cProfile slows Python code more than kernels, so read the shares as a map, not as "
+           "timings."]
+    for p in profiles:
+        title = results["tasks"][p["task"]]["title"]
+        rows = [[f"`{row['function']}`", f"{row['calls']:,}", f"{row['self_s']:.1f}",
+                 f"{100 * row['self_s'] / p['profiled_s']:.0f} %"] for row in p["top"]]
+        out += ["", f"**{title}, {LIBRARY_NAMES[p['library']]}** ({p['wall_s']:.0f} s under "
+                f"cProfile)", "",
+                markdown_table(["function", "calls", "self time (s)", "share"], rows)]
+    return "\n".join(out)
+
+
 def agents_run_facts(results: dict[str, Any]) -> list[str]:
     o = results["options"]
     facts = [f"one fresh subprocess per run, one after another, `OMP_NUM_THREADS=1` and "
@@ -407,6 +427,8 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> st
     if agents:
         parts += [describe_run(agents["machine"], agents_run_facts(agents)), "",
                   agents_markdown(agents), ""]
+        if profiles_markdown(agents):
+            parts += ["### Where the time goes", "", profiles_markdown(agents), ""]
     else:
         parts += ["Not measured yet on this checkout: run `make bench`.", ""]
     parts += ["## The book and the grader", ""]
@@ -418,7 +440,8 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> st
         "## Reproduce",
         "",
         "```bash",
-        "make bench          # agents against SB3: every task, 3 seeds (python -m benchmarks)",
+        "make bench          # agents against SB3: every task, 3 seeds (python -m benchmarks),",
+        "                    # then profiles of missed targets (python -m benchmarks.profile)",
         "make bench-course   # book build, chapters, autograding (python -m benchmarks.course)",
         "# fewer or more: .venv/bin/python -m benchmarks --seeds 5 --tasks ppo,sac",
         "# a quick check of the harness: .venv/bin/python -m benchmarks --seeds 1 --tasks ppo "

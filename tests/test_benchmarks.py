@@ -249,3 +249,18 @@ def test_command_line_options():
         agents.parse_args(["--tasks", "ppo,trpo"])
     with pytest.raises(SystemExit):
         agents.parse_args(["--seeds", "0"])
+
+
+def test_a_profiled_run_lists_where_its_time_went():
+    got = agents.profiled(agents.run_rlcourse, agents.TASKS["ppo"], seed=0, budget=512)
+    assert 0 < sum(row["self_s"] for row in got["top"]) <= got["profiled_s"]
+    assert len(got["top"]) == 12 and all(row["calls"] >= 1 for row in got["top"])
+    # torch's kernels show up under their built-in names, not as "<built-in method ...>"
+    assert any(row["function"].startswith("torch.") for row in got["top"]), got["top"]
+    assert not any(row["function"].startswith("<") for row in got["top"])
+
+    results = {"tasks": {"ppo": {"title": "PPO, CartPole-v1"}},
+               "profiles": [{"task": "ppo", "library": "rlcourse", "seed": 0, **got}]}
+    text = report.profiles_markdown(results)
+    assert "**PPO, CartPole-v1, rlcourse**" in text and got["top"][0]["function"] in text
+    assert report.profiles_markdown({"tasks": {}, "profiles": []}) == ""
