@@ -30,7 +30,9 @@ from benchmarks import report
 ROOT = report.ROOT
 BIN = Path(sys.executable).parent
 # The targets of issue 7, in seconds.
-TARGETS = {"cold_build_s": 8 * 60, "warm_build_s": 30, "autograde_s": 30, "ci_s": 25 * 60}
+TARGETS = {"cold_build_s": 8 * 60, "warm_build_s": 30, "autograde_s": 30, "ci_s": 25 * 60,
+           # each chapter's cold execution (issues 2 and 4: 60 s; the others 90 s)
+           "chapter_s": {"01_q_learning": 60, "04_ppo": 60}, "other_chapter_s": 90}
 # The same command as `make book`.
 BOOK_BUILD = [str(BIN / "jupyter-book"), "build", "book", "--warningiserror", "--keep-going",
               "--quiet"]
@@ -130,11 +132,16 @@ def measure_autograde(assignment: str, workdir: Path, timeout: float) -> dict[st
 
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
         submission = gradebook.find_submission(assignment, STUDENT)
-        result["score"], result["max_score"] = submission.score, submission.max_score
+        # Written answers wait for the instructor (0 points until graded by hand): the solution
+        # must get every autograded point.
+        grades = [g for nb in submission.notebooks for g in nb.grades]
+        result["score"] = submission.score
+        result["max_score"] = sum(g.max_score for g in grades if not g.needs_manual_grade)
+        result["manual_points"] = sum(g.max_score for g in grades if g.needs_manual_grade)
     if result["score"] < result["max_score"]:
         result["ok"] = False
         result["error"] = (f"the solution scored {result['score']:g}/{result['max_score']:g} "
-                           "(it should get full marks)")
+                           "(it should get every autograded point)")
     return result
 
 

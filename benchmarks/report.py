@@ -276,10 +276,15 @@ def course_markdown(results: dict[str, Any]) -> str:
             book["cold_ok"], results["targets"]["cold_build_s"])
         row("whole book, warm rebuild (nothing changed)", book["warm_s"], book["warm_ok"],
             results["targets"]["warm_build_s"])
+        targets = results["targets"]
         for ch in book["chapters"]:
-            row(f"chapter `{ch['notebook']}`, cold execution", ch["seconds"], True, None)
+            target = targets.get("chapter_s", {}).get(ch["notebook"],
+                                                      targets.get("other_chapter_s"))
+            row(f"chapter `{ch['notebook']}`, cold execution", ch["seconds"], True, target)
     for a in results.get("autograde", []):
         score = f", {a['score']:g}/{a['max_score']:g} points" if a.get("max_score") else ""
+        if a.get("manual_points"):
+            score += f" (+ {a['manual_points']:g} graded by hand)"
         row(f"autograde `{a['assignment']}` (solution, kernel start included)", a["seconds"],
             a["ok"], results["targets"]["autograde_s"], score)
     if results.get("ci"):

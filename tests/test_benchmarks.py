@@ -173,11 +173,16 @@ def test_failed_runs_are_listed_and_left_out_of_the_numbers():
 
 def course_results():
     return {"kind": "course", "targets": {"cold_build_s": 480, "warm_build_s": 30,
-                                          "autograde_s": 30, "ci_s": 1500},
+                                          "autograde_s": 30, "ci_s": 1500,
+                                          "chapter_s": {"01_q_learning": 60},
+                                          "other_chapter_s": 90},
             "book": {"cold_s": 400.0, "cold_ok": True, "warm_s": 35.0, "warm_ok": True,
-                     "chapters": [{"notebook": "01_q_learning", "seconds": 42.0}]},
+                     "chapters": [{"notebook": "01_q_learning", "seconds": 42.0},
+                                  {"notebook": "05_sac", "seconds": 95.0}]},
             "autograde": [{"assignment": "ppo", "seconds": 25.0, "ok": True, "score": 10,
-                           "max_score": 10}],
+                           "max_score": 10},
+                          {"assignment": "big_picture", "seconds": 12.0, "ok": True,
+                           "score": 12, "max_score": 12, "manual_points": 15}],
             "ci": None, "errors": []}
 
 
@@ -187,7 +192,13 @@ def test_course_markdown_verdicts():
     assert "**met**" in rows["whole book, cold build (no cache, every chapter executed)"]
     assert "not met" in rows["whole book, warm rebuild (nothing changed)"]
     assert "42.0 s" in rows["chapter `01_q_learning`, cold execution"]
+    assert "≤ 60 s" in rows["chapter `01_q_learning`, cold execution"]
+    assert "**met**" in rows["chapter `01_q_learning`, cold execution"]
+    assert "≤ 90 s" in rows["chapter `05_sac`, cold execution"]
+    assert "not met" in rows["chapter `05_sac`, cold execution"]
     assert "10/10 points" in rows["autograde `ppo` (solution, kernel start included)"]
+    assert "12/12 points (+ 15 graded by hand)" in rows[
+        "autograde `big_picture` (solution, kernel start included)"]
 
 
 def test_appendix_has_both_sections_dated_and_the_commands(tmp_path):
