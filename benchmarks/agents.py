@@ -178,6 +178,7 @@ def run_sb3(task: Task, seed: int, budget: int) -> dict[str, Any]:
                           f"{error}") from None
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
 
     import rlcourse  # noqa: F401 (registers the course's envs)
     from rlcourse.core import evaluate
@@ -199,6 +200,7 @@ def run_sb3(task: Task, seed: int, budget: int) -> dict[str, Any]:
     model = getattr(stable_baselines3, task.sb3)(
         "MlpPolicy", env, seed=seed, device="cpu", verbose=0,
         **{k: _sb3_value(v) for k, v in task.sb3_hp.items()})
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no log folder left in /tmp
     model.learn(total_timesteps=budget, callback=Episodes())
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     env.close()
