@@ -432,8 +432,9 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> st
     if agents:
         parts += [describe_run(agents["machine"], agents_run_facts(agents)), "",
                   agents_markdown(agents), ""]
-        if profiles_markdown(agents):
-            parts += ["### Where the time goes", "", profiles_markdown(agents), ""]
+        profiles = profiles_markdown(agents)
+        if profiles:
+            parts += ["### Where the time goes", "", profiles, ""]
     else:
         parts += ["Not measured yet on this checkout: run `make bench`.", ""]
     parts += ["## The book and the grader", ""]

@@ -103,11 +103,9 @@ def test_search_finds_bellman(browser, server):
     page.wait_for_selector("#search-results ul li, ul.search li", timeout=15_000)
     hits = page.evaluate("[...document.querySelectorAll('ul.search li a')].map(a => a.href)")
     # The Bellman equation is Chapter 1's first answer.
-    expected = "01_q_learning"
-    assert any(expected in h for h in hits), f"search for Bellman found {hits}"
+    assert any("01_q_learning" in h for h in hits), f"search for Bellman found {hits}"
     assert problems["console"] == [] and problems["external"] == []
     page.close()
-
 
 
 def test_the_arm_animation_plays(browser, server):

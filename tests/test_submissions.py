@@ -93,7 +93,8 @@ def test_self_check(assignment, name, tmp_path, capsys):
         shown = capsys.readouterr().out
         if case.self_check == "other":  # graded as the assignment it belongs to
             assert report.assignment == other.name, shown
-            assert report.score + report.manual_points == other.max_score, shown
+            assert report.score == report.max_score, shown  # every autograded point
+            assert report.max_score + report.manual_points == other.max_score, shown
         else:
             assert report.assignment == assignment
             assert (report.score, report.max_score + report.manual_points) == (
