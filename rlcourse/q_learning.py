@@ -346,6 +346,96 @@ def maximization_bias_experiment(runs: int = 10_000, episodes: int = 300, *, dou
     return left_fraction
 
 
+# ---- linear function approximation: the deadly triad (Sutton & Barto, Example 11.1) --------------
+
+BAIRD_STATES = 7
+"""Baird's counterexample: six upper states and one lower state (the last), two actions."""
+
+BAIRD_INITIAL_WEIGHTS = np.array([1.0, 1, 1, 1, 1, 1, 10, 1])
+"""Sutton & Barto's starting point: every true value is 0, and the weights need not move far."""
+
+
+def baird_features() -> np.ndarray:
+    """The ``[7, 8]`` feature matrix: upper state i has value ``2 w_i + w_7``, the lower state
+    ``w_6 + 2 w_7``. Eight independent-looking weights for seven states: the true values (all
+    0) are representable, so nothing here is an approximation error."""
+    x = np.zeros((BAIRD_STATES, 8))
+    x[np.arange(6), np.arange(6)] = 2.0
+    x[:6, 7] = 1.0
+    x[6, 6], x[6, 7] = 1.0, 2.0
+    return x
+
+
+def baird_behaviour(rng: np.random.Generator) -> tuple[str, int]:
+    """One action of the behaviour policy, from any state: *dashed* (probability 6/7) jumps to
+    one of the upper states at random, *solid* (1/7) goes to the lower state. Rewards are 0."""
+    if rng.random() < 6 / 7:
+        return "dashed", int(rng.integers(6))
+    return "solid", 6
+
+
+def linear_td_update(w: np.ndarray, x: np.ndarray, x_next: np.ndarray, reward: float,
+                     rho: float, gamma: float, alpha: float) -> np.ndarray:
+    r"""Off-policy semi-gradient TD(0) with linear values $v(s) = w^\top x(s)$:
+
+    $$w \leftarrow w + \alpha\,\rho\,\delta\,x, \qquad \delta = r + \gamma\,w^\top x' - w^\top x$$
+
+    ``rho`` $= \pi(a|s)/b(a|s)$ reweights the behaviour policy's action to the target policy's;
+    ``rho = 1`` is on-policy TD. Semi-gradient: the target $r + \gamma w^\top x'$ is treated as a
+    constant, which is what lets the three ingredients together diverge.
+    """
+    delta = reward + gamma * w @ x_next - w @ x
+    return w + alpha * rho * delta * x
+
+
+def tdc_update(w: np.ndarray, h: np.ndarray, x: np.ndarray, x_next: np.ndarray, reward: float,
+               rho: float, gamma: float, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""TD with gradient correction (TDC, Sutton et al. 2009), a gradient-TD method: true
+    stochastic gradient descent on the projected Bellman error, with a second weight vector
+    $h$ that tracks $\mathbb E[\rho\,\delta\,x]$ expressed in the features:
+
+    $$w \leftarrow w + \alpha\,\rho\,\big(\delta\,x - \gamma\,x'\,(x^\top h)\big), \qquad
+      h \leftarrow h + \beta\,\big(\rho\,\delta - x^\top h\big)\,x$$
+
+    The correction term removes the part of the semi-gradient step that pushes along the
+    bootstrapped next state; ``beta`` should be larger than ``alpha`` ($h$ must keep up).
+    """
+    delta = reward + gamma * w @ x_next - w @ x
+    w_new = w + alpha * rho * (delta * x - gamma * x_next * (x @ h))
+    h_new = h + beta * (rho * delta - x @ h) * x
+    return w_new, h_new
+
+
+def baird_experiment(method: str, steps: int, seed: int, *, alpha: float = 0.01,
+                     beta: float = 0.05, gamma: float = 0.99) -> np.ndarray:
+    """Weights ``[steps + 1, 8]`` of one run on Baird's counterexample, from
+    :data:`BAIRD_INITIAL_WEIGHTS`, states drawn by the behaviour policy.
+
+    ``method``: ``"off-policy TD"`` evaluates the target policy (always *solid*) from the
+    behaviour policy's data with importance ratios (7 for solid, 0 for dashed); ``"on-policy
+    TD"`` evaluates the behaviour policy itself (ratio 1, the same data and features);
+    ``"TDC"`` is off-policy like the first, with :func:`tdc_update`.
+    """
+    if method not in ("off-policy TD", "on-policy TD", "TDC"):
+        raise ValueError(f"method must be 'off-policy TD', 'on-policy TD' or 'TDC', got {method!r}")
+    rng = np.random.default_rng(seed)
+    features = baird_features()
+    w, h = BAIRD_INITIAL_WEIGHTS.copy(), np.zeros(8)
+    state = int(rng.integers(BAIRD_STATES))
+    history = [w.copy()]
+    for _ in range(steps):
+        action, next_state = baird_behaviour(rng)
+        rho = 1.0 if method == "on-policy TD" else (7.0 if action == "solid" else 0.0)
+        x, x_next = features[state], features[next_state]
+        if method == "TDC":
+            w, h = tdc_update(w, h, x, x_next, 0.0, rho, gamma, alpha, beta)
+        else:
+            w = linear_td_update(w, x, x_next, 0.0, rho, gamma, alpha)
+        history.append(w.copy())
+        state = next_state
+    return np.array(history)
+
+
 # ---- DQN targets and target networks -------------------------------------------------------------
 
 

@@ -140,3 +140,101 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
         return "| " + " | ".join(v.ljust(w) for v, w in zip(values, widths, strict=True)) + " |"
 
     return "\n".join([line(columns), line(["-" * w for w in widths]), *map(line, cells)])
+
+
+# --- Comparing algorithms over seeds (Agarwal et al., 2021, "Deep RL at the edge of the
+# statistical precipice"). Scores are an array ``[runs]`` (one task) or ``[runs, tasks]``; a
+# score is one run's number on one task, normalised so that tasks are comparable (e.g. the
+# final return as a fraction of the task's best). Every function is pure; the bootstrap takes
+# its generator from the caller, so a notebook gives the same interval twice.
+
+
+def _as_runs_by_tasks(scores: Any, name: str = "scores") -> np.ndarray:
+    """``scores`` as a float array ``[runs, tasks]``: a 1-D array is one task."""
+    x = np.asarray(scores, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] == 0 or x.shape[1] == 0:
+        raise ValueError(f"{name} must have the shape [runs] or [runs, tasks] with at least one "
+                         f"run, got the shape {np.shape(scores)}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{name} must be finite numbers, got {x[~np.isfinite(x)][:3].tolist()}")
+    return x
+
+
+def interquartile_mean(scores: Any) -> float:
+    r"""The mean of the middle half of all scores (runs and tasks pooled): the 25 % trimmed mean.
+
+    With $n$ scores sorted, $k = \lfloor n/4 \rfloor$ are cut from each end and the rest
+    averaged. Unlike the mean it ignores a few outlying runs; unlike the median it uses half of
+    the runs, not one, so it varies less from one set of seeds to the next.
+    """
+    x = np.sort(_as_runs_by_tasks(scores).ravel())
+    cut = x.size // 4
+    return float(x[cut:x.size - cut].mean())
+
+
+def probability_of_improvement(x: Any, y: Any) -> float:
+    r"""$P(X > Y)$: the chance that a run of algorithm X beats a run of Y on a random task.
+
+    Per task, the share of the pairs (run of X, run of Y) that X wins, a tie counting half
+    (the Mann–Whitney statistic); then the mean over tasks. 0.5 is "no difference"; it says how
+    *often* X is better, not by how much. ``x`` and ``y`` may have different numbers of runs.
+    """
+    a, b = _as_runs_by_tasks(x, "x"), _as_runs_by_tasks(y, "y")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"x has {a.shape[1]} tasks and y has {b.shape[1]}: they must match")
+    wins = (a[:, None, :] > b[None, :, :]) + 0.5 * (a[:, None, :] == b[None, :, :])
+    return float(wins.mean(axis=(0, 1)).mean())
+
+
+def performance_profile(scores: Any, thresholds: Sequence[float]) -> np.ndarray:
+    r"""For each threshold $\tau$, the fraction of runs whose score exceeds it (averaged over
+    tasks): the run-score distribution. A curve above another everywhere means "better at every
+    level of performance" (stochastic dominance), which no single number can say."""
+    x = _as_runs_by_tasks(scores)
+    tau = np.asarray(thresholds, dtype=float)
+    return (x[None, :, :] > tau[:, None, None]).mean(axis=1).mean(axis=1)
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A statistic of the runs and its bootstrap confidence interval."""
+
+    estimate: float
+    low: float
+    high: float
+    confidence: float
+
+    def __str__(self) -> str:
+        return f"{self.estimate:.3g} [{self.low:.3g}, {self.high:.3g}]"
+
+
+def bootstrap_ci(statistic: Any, *samples: Any, rng: np.random.Generator,
+                 resamples: int = 2000, confidence: float = 0.95) -> Interval:
+    r"""The percentile confidence interval of ``statistic(*samples)`` by stratified bootstrap.
+
+    Each resample draws, for every sample (algorithm) and every task separately, as many runs as
+    it has, with replacement ("stratified": every task keeps its share of the runs, so an easy
+    task cannot crowd out a hard one), and applies ``statistic``; the interval holds the middle
+    ``confidence`` of the ``resamples`` values. It answers "how much could this number move with
+    another set of seeds?" — a statement about the seeds we ran, not a guarantee.
+    """
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be between 0 and 1, got {confidence}")
+    if resamples < 100:
+        raise ValueError(f"resamples must be at least 100 for a percentile interval, got "
+                         f"{resamples}")
+    if not samples:
+        raise ValueError("bootstrap_ci needs at least one sample of scores")
+    arrays = [_as_runs_by_tasks(s, f"sample {i}") for i, s in enumerate(samples)]
+    values = np.empty(resamples)
+    for k in range(resamples):
+        drawn = []
+        for x in arrays:
+            runs = rng.integers(0, x.shape[0], size=x.shape)  # one draw per run, per task
+            drawn.append(np.take_along_axis(x, runs, axis=0))
+        values[k] = statistic(*drawn)
+    tail = (1 - confidence) / 2 * 100
+    low, high = np.percentile(values, [tail, 100 - tail])
+    return Interval(float(statistic(*arrays)), float(low), float(high), confidence)

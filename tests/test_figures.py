@@ -79,6 +79,8 @@ CASES = [  # every figure function, called as its chapter calls it; axes: the pa
                                   "SARSA": [36, 24, 12, 0, *range(1, 12), 23, 35, 47]}, axes=1),
     case(q_learning.maximization_bias, {"Q-learning": rng.random(300),
                                         "Double Q-learning": rng.random(300)}, runs=1000, axes=1),
+    case(q_learning.deadly_triad, {"off-policy TD": rng.random((3, 50)) * 100,
+                                   "TDC": rng.random((3, 50))}, axes=1),
     # Chapter 2
     case(policy_gradient.gaussian_policy_training, np.linspace(0, 2, 150),
          np.linspace(1, 0.1, 150), best_action=2.0, axes=1),

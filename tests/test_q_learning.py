@@ -472,3 +472,63 @@ def test_agents_reject_the_wrong_kind_of_env():
         ql.train_q_learning("CartPole-v1", 10)
     with pytest.raises(ValueError, match="Box"):
         ql.train_dqn("FrozenLake-v1", 10)
+
+
+# ---- the deadly triad: Baird's counterexample ----------------------------------------------------
+
+
+def test_baird_features_represent_the_true_values_exactly():
+    x = ql.baird_features()
+    assert x.shape == (7, 8) and np.linalg.matrix_rank(x) == 7
+    assert x @ ql.BAIRD_INITIAL_WEIGHTS == pytest.approx([3, 3, 3, 3, 3, 3, 12])
+    # Every value function is representable, so divergence is not an approximation error.
+    w, *_ = np.linalg.lstsq(x, np.arange(7.0), rcond=None)
+    assert x @ w == pytest.approx(np.arange(7.0))
+
+
+def test_behaviour_policy_goes_to_the_lower_state_one_time_in_seven():
+    rng = np.random.default_rng(0)
+    moves = [ql.baird_behaviour(rng) for _ in range(7000)]
+    solid = [s for a, s in moves if a == "solid"]
+    assert set(solid) == {6} and 850 < len(solid) < 1150
+    assert {s for a, s in moves if a == "dashed"} == set(range(6))
+
+
+def test_linear_td_update_moves_the_value_towards_its_target_by_alpha_rho_delta():
+    x, x_next, w = np.array([1.0, 0.0]), np.array([0.0, 2.0]), np.array([0.5, 1.0])
+    # delta = 1 + 0.9 * 2 - 0.5 = 2.3; step = 0.1 * 3 * 2.3 along x
+    assert ql.linear_td_update(w, x, x_next, 1.0, 3.0, 0.9, 0.1) == pytest.approx([1.19, 1.0])
+    assert (ql.linear_td_update(w, x, x_next, 1.0, 0.0, 0.9, 0.1) == w).all()  # rho 0: no step
+
+
+def test_tdc_is_td_plus_a_correction_that_vanishes_with_h_zero():
+    rng = np.random.default_rng(1)
+    w, x, x_next = rng.normal(size=(3, 8))
+    td = ql.linear_td_update(w, x, x_next, 0.5, 2.0, 0.99, 0.01)
+    tdc_w, tdc_h = ql.tdc_update(w, np.zeros(8), x, x_next, 0.5, 2.0, 0.99, 0.01, 0.1)
+    assert tdc_w == pytest.approx(td)
+    delta = 0.5 + 0.99 * w @ x_next - w @ x
+    assert tdc_h == pytest.approx(0.1 * 2.0 * delta * x)
+    h = rng.normal(size=8)
+    corrected, _ = ql.tdc_update(w, h, x, x_next, 0.5, 2.0, 0.99, 0.01, 0.1)
+    assert corrected == pytest.approx(td - 0.01 * 2.0 * 0.99 * x_next * (x @ h))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_off_policy_semi_gradient_td_diverges_on_baird_and_the_remedies_do_not(seed):
+    x = ql.baird_features()
+
+    def value_error(method, alpha):
+        w = ql.baird_experiment(method, 2000, seed, alpha=alpha)
+        return np.sqrt(((w @ x.T) ** 2).mean(axis=1))  # the true values are all 0
+
+    off, on, tdc = value_error("off-policy TD", 0.01), value_error("on-policy TD", 0.01), \
+        value_error("TDC", 0.005)
+    assert off[-1] > 100 * off[0]
+    assert on[-1] < 0.5 * on[0] and on.max() < 1.1 * on[0]
+    assert tdc.max() < 5 * tdc[0]
+
+
+def test_baird_experiment_names_an_unknown_method():
+    with pytest.raises(ValueError, match="'Q-learning'"):
+        ql.baird_experiment("Q-learning", 10, 0)

@@ -107,3 +107,84 @@ def test_markdown_table():
         stats.markdown_table([{"a": 1}, {"b": 2}])
     with pytest.raises(ValueError, match="at least one row"):
         stats.markdown_table([])
+
+
+# --- comparing algorithms over seeds: IQM, probability of improvement, profiles, bootstrap
+
+
+def test_interquartile_mean_averages_the_middle_half_and_ignores_outliers():
+    x = np.array([3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0])  # sorted: 1 1 2 3 4 5 6 9
+    assert stats.interquartile_mean(x) == pytest.approx(np.mean([2, 3, 4, 5]))
+    wild = x.copy()
+    wild[np.argmax(wild)], wild[np.argmin(wild)] = 1e6, -1e6
+    assert stats.interquartile_mean(wild) == stats.interquartile_mean(x)
+    assert stats.interquartile_mean([[1.0, 2.0], [3.0, 10.0]]) == 2.5  # runs × tasks pooled
+    assert stats.interquartile_mean([7.0]) == 7.0
+
+
+@pytest.mark.parametrize("bad, problem", [([], "at least one run"), ([[[1.0]]], "shape"),
+                                           ([1.0, np.nan], "finite"), ([np.inf], "finite")])
+def test_scores_that_are_not_runs_by_tasks_are_refused(bad, problem):
+    with pytest.raises(ValueError, match=problem):
+        stats.interquartile_mean(bad)
+
+
+def test_probability_of_improvement_counts_wins_and_half_ties_per_task():
+    x, y = np.array([1.0, 2.0, 3.0]), np.array([2.0, 2.0])
+    # pairs: (1,2)(1,2) lose, (2,2)(2,2) tie, (3,2)(3,2) win → (0 + 0 + 1 + 1 + 2) / 6
+    assert stats.probability_of_improvement(x, y) == pytest.approx(0.5)
+    assert stats.probability_of_improvement(x + 10, y) == 1.0
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(7, 3)), rng.normal(size=(5, 3))
+    assert stats.probability_of_improvement(a, b) + stats.probability_of_improvement(b, a) \
+        == pytest.approx(1.0)
+    # The mean over tasks: X wins every pair on task 0, none on task 1.
+    assert stats.probability_of_improvement([[1.0, 0.0]], [[0.0, 1.0]]) == 0.5
+    with pytest.raises(ValueError, match="tasks"):
+        stats.probability_of_improvement(a, b[:, :2])
+
+
+def test_performance_profile_is_the_share_of_runs_above_each_threshold():
+    scores = np.array([[0.1, 0.5], [0.4, 0.9], [0.8, 0.2]])
+    profile = stats.performance_profile(scores, [0.0, 0.3, 0.85, 1.0])
+    assert profile == pytest.approx([1.0, (2 / 3 + 2 / 3) / 2, (0 + 1 / 3) / 2, 0.0])
+    tau = np.linspace(-1, 2, 50)
+    assert (np.diff(stats.performance_profile(np.random.default_rng(2).normal(size=(9, 2)),
+                                              tau)) <= 0).all()
+
+
+def test_bootstrap_interval_covers_the_true_mean_about_as_often_as_it_says():
+    rng = np.random.default_rng(3)
+    covered = [interval.low <= 1.0 <= interval.high
+               for interval in (stats.bootstrap_ci(np.mean, rng.normal(1.0, 2.0, 20), rng=rng,
+                                                   resamples=400) for _ in range(100))]
+    # 95 % nominal; the percentile bootstrap runs a little short on 20 samples.
+    assert 0.85 <= np.mean(covered) <= 1.0
+
+
+def test_bootstrap_resamples_each_task_and_sample_on_its_own():
+    shapes = []
+
+    def statistic(x, y):
+        shapes.append((x.shape, y.shape))
+        return x[:, 0].mean() - y.mean()
+
+    x = np.column_stack([np.arange(5.0), np.full(5, 7.0)])  # task 1 is constant
+    y = np.arange(3.0)
+    interval = stats.bootstrap_ci(statistic, x, y, rng=np.random.default_rng(4), resamples=200)
+    assert set(shapes) == {((5, 2), (3, 1))}
+    assert interval.low <= interval.estimate == 2.0 - 1.0 <= interval.high
+    constant = stats.bootstrap_ci(lambda s: s[:, 1].mean(), x, rng=np.random.default_rng(4),
+                                  resamples=200)
+    assert (constant.low, constant.estimate, constant.high) == (7.0, 7.0, 7.0)
+    again = stats.bootstrap_ci(statistic, x, y, rng=np.random.default_rng(4), resamples=200)
+    assert again == interval  # the same generator state gives the same interval
+
+
+@pytest.mark.parametrize("kwargs, problem", [({"confidence": 1.0}, "confidence"),
+                                              ({"resamples": 10}, "resamples")])
+def test_bootstrap_refuses_settings_without_an_interval(kwargs, problem):
+    with pytest.raises(ValueError, match=problem):
+        stats.bootstrap_ci(np.mean, [1.0, 2.0], rng=np.random.default_rng(0), **kwargs)
+    with pytest.raises(ValueError, match="at least one sample"):
+        stats.bootstrap_ci(np.mean, rng=np.random.default_rng(0))

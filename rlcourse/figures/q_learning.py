@@ -110,3 +110,19 @@ def maximization_bias(curves: dict[str, np.ndarray], *, optimal: float = 0.05, r
         ax.set_ylim(0, 100)
         ax.legend()
     return fig
+
+
+def deadly_triad(value_errors: dict[str, np.ndarray]):
+    """Baird's counterexample: the value error (log scale) against the update, one line per
+    method — the median over seeds, the band from the lowest to the highest seed."""
+    with plots.figure(size=(6.4, 3.2)) as (fig, ax):
+        for label, runs in value_errors.items():
+            steps = np.arange(runs.shape[1])
+            line, = ax.plot(steps, np.median(runs, axis=0), label=label)
+            ax.fill_between(steps, runs.min(axis=0), runs.max(axis=0), alpha=0.2,
+                            color=line.get_color())
+        ax.set_yscale("log")
+        ax.set_xlabel("update (one transition of the behaviour policy)")
+        ax.set_ylabel(r"value error $\|Xw - v_\pi\|_\mu$")
+        ax.legend()
+    return fig
