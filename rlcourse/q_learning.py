@@ -389,7 +389,8 @@ def linear_td_update(w: np.ndarray, x: np.ndarray, x_next: np.ndarray, reward: f
 
 
 def tdc_update(w: np.ndarray, h: np.ndarray, x: np.ndarray, x_next: np.ndarray, reward: float,
-               rho: float, gamma: float, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
+               rho: float, gamma: float, alpha: float,
+               beta: float) -> tuple[np.ndarray, np.ndarray]:
     r"""TD with gradient correction (TDC, Sutton et al. 2009), a gradient-TD method: true
     stochastic gradient descent on the projected Bellman error, with a second weight vector
     $h$ that tracks $\mathbb E[\rho\,\delta\,x]$ expressed in the features:
