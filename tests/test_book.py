@@ -127,3 +127,93 @@ def test_a_launch_button_without_a_repository_is_refused():
     config.html_theme_options["repository_url"] = "https://github.com/example/rlcourse"
     extension().remember_repository(None, config)
     assert "git+https://github.com/example/rlcourse@main" in config.rlcourse_install_cell
+
+
+# --- every result number in the prose comes from a cell -------------------------------------------
+
+KEY_ADMONITIONS = {"Where the answer key is wrong": "error",
+                   "Where the answer key is imprecise": "warning"}
+
+
+@pytest.mark.parametrize("path", sorted(BOOK.glob("0*.md")), ids=lambda p: p.stem)
+def test_corrections_of_the_key_use_one_title_and_class_each(path):
+    text = path.read_text(encoding="utf-8")
+    found = re.findall(r"^:::\{admonition\} (.*)\n:class: (\w+)$", text, re.M)
+    about_key = [(title, cls) for title, cls in found if "answer key" in title]
+    assert len(about_key) == text.count("answer key is") - text.count("answer key is right"), (
+        f"{path.name}: an admonition about the key without a :class: line under its title")
+    for title, cls in about_key:
+        assert KEY_ADMONITIONS.get(title) == cls, (
+            f"{path.name}: {title!r} with class {cls!r}; use one of {KEY_ADMONITIONS}")
+
+
+# Prose is the markdown of a chapter minus what is not a claim of ours: quoted quiz questions,
+# headings, math, code, glued values ({glue:text}`…`), links, citations and cross-references.
+_NOT_PROSE = [re.compile(r"^(>|#|:class:).*$", re.M), re.compile(r"\$\$.*?\$\$", re.S)] + [
+    re.compile(p) for p in (
+        r"\$[^$]+\$", r"\{[a-z:]+\}`[^`]*`", r"`[^`]*`", r"\]\([^)]*\)",
+        r"(et al\.|[A-Z][\w'’]+)(,| and [A-Z][\w'’]+,?| & [A-Z][\w'’]+,?)? \(?(19|20)\d\d[a-z]?\)?",
+        r"\b([Cc]hapters?|Qs?|[Qq]uestions?|[Ss]ections?|Examples?|Figure|Exercise) ?\d+"
+        r"(\.\d+)?([–-]\d+)?")]
+_NUMBER = re.compile(r"(?<![\w.])[-−+]?\d[\d,]*(?:\.\d+)?(?![\w])")
+# Numbers in the prose that are facts, not results of a run (the reason is the value).
+NOT_RESULTS = {
+    ("05_sac", "−1600"): "Pendulum's return range, a property of the environment",
+    ("04_ppo", "32"): "the PPO paper's MuJoCo setting: 32 minibatches",
+    ("04_ppo", "320"): "the PPO paper's MuJoCo setting: 10 epochs of 32 minibatches",
+}
+
+
+def _value(text: str) -> float:
+    return abs(float(text.replace(",", "").replace("_", "").replace("−", "-")))
+
+
+def numbers_cells_produced(notebook: nbformat.NotebookNode) -> set[float]:
+    """Every number in a code cell's source or in any of its text outputs (glued values too)."""
+    texts = []
+    for cell in notebook.cells:
+        if cell.cell_type == "code":
+            texts.append(cell.source)
+            for out in cell.get("outputs", []):
+                texts.append(out.get("text", ""))
+                texts += ["".join(v) if isinstance(v, list) else str(v)
+                          for k, v in out.get("data", {}).items() if "text/" in k]
+    return {_value(m) for text in texts
+            for m in re.findall(r"\d[\d,_]*(?:\.\d+)?", text) if m.strip(",_")}
+
+
+def prose_numbers(notebook: nbformat.NotebookNode) -> list[tuple[str, str]]:
+    """(number, its context) for every number written in the chapter's prose."""
+    found = []
+    for cell in notebook.cells:
+        if cell.cell_type == "markdown":
+            text = cell.source
+            for pattern in _NOT_PROSE:
+                text = pattern.sub(" ", text)
+            found += [(m.group(), " ".join(text[max(0, m.start() - 40):m.end() + 30].split()))
+                      for m in _NUMBER.finditer(text)]
+    return found
+
+
+def test_prose_numbers_are_found_and_checked():
+    notebook = nbformat.v4.new_notebook(cells=[
+        nbformat.v4.new_markdown_cell("> Q: 17 seeds?\n\nWe measured 0.37 and $x = 2.5$, "
+                                      "`n = 99` (Mnih et al., 2015), Chapter 3, and 1,200 steps."),
+        nbformat.v4.new_code_cell("n = 1_200", outputs=[nbformat.v4.new_output(
+            "stream", text="0.370\n")])])
+    assert [n for n, _ in prose_numbers(notebook)] == ["0.37", "1,200"]
+    assert {0.37, 1200.0} <= numbers_cells_produced(notebook)
+
+
+@pytest.mark.parametrize("name", chapters())
+def test_every_result_number_in_the_prose_comes_from_a_cell(book_html, name):
+    """A number the prose states (digits, outside math and code) must appear in a cell's source
+    or output — glue it from the cell that computes it — unless it is a listed fact. Whole
+    numbers below 10 are counts and ordinals ("3 seeds", "2 joints") and are not checked."""
+    notebook = downloaded(book_html, name)
+    made = numbers_cells_produced(notebook)
+    unproduced = [(number, context) for number, context in prose_numbers(notebook)
+                  if (name, number) not in NOT_RESULTS and _value(number) not in made
+                  and not (_value(number) < 10 and _value(number).is_integer())]
+    assert not unproduced, (f"{name}: numbers in the prose that no cell produced — glue them "
+                            f"or list them in NOT_RESULTS with the reason: {unproduced}")

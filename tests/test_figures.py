@@ -163,6 +163,12 @@ CASES = [  # every figure function, called as its chapter calls it; axes: the pa
          {"SAC": 3e3 * (0.01 + np.logspace(-6, -1, 30)),
           "PPO": 4e4 * (0.001 + np.logspace(-6, -1, 30))},
          crossover=2e-3, marks={"a 20 Hz robot": 0.05}, axes=1),
+    case(big_picture.interval_estimates,
+         {"IQM": {"PPO": (0.9, 0.8, 1.0), "A2C": (0.7, 0.5, 0.8)},
+          "median": {"PPO": (0.9, 0.7, 1.0), "A2C": (0.6, 0.4, 0.9)}}, axes=2),
+    case(big_picture.performance_profiles, np.linspace(0, 1, 20),
+         {"PPO": (np.linspace(1, 0, 20), np.linspace(0.9, 0, 20), np.linspace(1, 0.1, 20))},
+         axes=1),
     case(big_picture.discretization, [9, 25, 81], -50 * rng.random((3, 3)), -10 * rng.random(3),
          random_return=-60.0, budget=3000, axes=1),
 ]

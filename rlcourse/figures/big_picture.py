@@ -65,3 +65,37 @@ def discretization(n_actions: list[int], dqn_returns: np.ndarray, sac_returns: n
         ax.set_title(f"ArmReach-v0 after {budget:,} env steps", fontsize="medium")
         ax.legend(fontsize="small")
     return fig
+
+
+def interval_estimates(intervals: dict[str, dict[str, tuple[float, float, float]]]):
+    """Point estimates with their confidence intervals, one panel per statistic.
+
+    ``intervals[statistic][label] = (estimate, low, high)``, e.g. the IQM and the median of
+    each agent's scores; a dot for the estimate, a bar for the interval.
+    """
+    with plots.figure(ncols=len(intervals), size=(3.4 * len(intervals), 2.6)) as (fig, axes):
+        for ax, (statistic, by_label) in zip(np.atleast_1d(axes), intervals.items(), strict=True):
+            labels = list(by_label)
+            estimate, low, high = (np.array(v) for v in zip(*by_label.values(), strict=True))
+            y = np.arange(len(labels))
+            ax.errorbar(estimate, y, xerr=[estimate - low, high - estimate], fmt="o", capsize=4)
+            ax.set_yticks(y, labels)
+            ax.set_ylim(-0.5, len(labels) - 0.5)
+            ax.set_xlabel(statistic)
+    return fig
+
+
+def performance_profiles(thresholds: np.ndarray,
+                         profiles: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], *,
+                         score: str = "normalised score"):
+    """The fraction of runs scoring above each threshold, with its confidence band, one line per
+    agent: ``profiles[label] = (fraction, low, high)``, each of ``thresholds``' shape."""
+    with plots.figure(size=(6.4, 3.4)) as (fig, ax):
+        for label, (fraction, low, high) in profiles.items():
+            line, = ax.plot(thresholds, fraction, label=label)
+            ax.fill_between(thresholds, low, high, alpha=0.2, color=line.get_color())
+        ax.set_xlabel(f"threshold τ ({score})")
+        ax.set_ylabel("fraction of runs with score > τ")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend()
+    return fig
