@@ -120,6 +120,17 @@ TASKS: dict[str, Task] = {
              "automatic temperature) except the networks: SB3's default 256-256, rlcourse's "
              "default size.",
         show=("hidden",)),
+    # The same with one network for both, rlcourse's 64-64: the ratio then measures the code.
+    "sac_64": Task(
+        "SAC, Pendulum-v1, 64-64 nets", "Pendulum-v1", 20_000, -200.0, "rlcourse.sac:train_sac",
+        "SAC",
+        rlcourse_hp=dict(learning_rate=1e-3, batch_size=256, buffer_size=1_000_000, gamma=0.99,
+                         tau=0.005, learning_starts=100, updates_per_step=1, hidden=(64, 64)),
+        sb3_hp=dict(learning_rate=1e-3, policy_kwargs={"net_arch": [64, 64]}),
+        target_ratio=0.33,
+        note="As above, with the same 64-64 ReLU actor and critics in both libraries, so that "
+             "the ratio compares the implementations and not the network sizes.",
+        show=("hidden",)),
 }
 
 ENV_RATES = [  # (env id, vector copies, target steps/s)
@@ -374,6 +385,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-env-rates", action="store_true",
                         help="skip the raw env step rates")
     parser.add_argument("--timeout", type=float, default=3600, help="seconds per run")
+    parser.add_argument("--merge", action="store_true",
+                        help="keep the saved results of every task not run now (same seeds)")
     parser.add_argument("--results", type=Path,
                         help="folder for agents.json (default benchmarks/results; for a run "
                              "with --budget-scale other than 1, a temporary folder)")
@@ -400,6 +413,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def merged_with(saved: dict[str, Any], results: dict[str, Any], tasks: list[str], *,
+                keep_env_rates: bool) -> dict[str, Any]:
+    """``results`` (about to be filled with ``tasks``) starting from the saved runs of every
+    other task; the command line says both runs, the table keeps the saved order of tasks."""
+    kept = {k: v for k, v in saved["tasks"].items() if k not in tasks}
+    return {**results,
+            "machine": {**results["machine"], "command": f"{saved['machine']['command']}` and "
+                                                        f"`{results['machine']['command']}"},
+            "options": {**results["options"], "tasks": [*kept, *tasks]},
+            "tasks": kept, "runs": [r for r in saved["runs"] if r["task"] in kept],
+            "env_rates": saved.get("env_rates", []) if keep_env_rates else []}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.job:  # we are the subprocess of one run
@@ -420,6 +446,12 @@ def main(argv: list[str] | None = None) -> int:
                     "episode_statistics": "RecordEpisodeStatistics"},
         "tasks": {}, "runs": [], "env_rates": [],
     }
+    saved = report.load("agents", args.results) if args.merge else None
+    if saved is not None:
+        if saved["seeds"] != seeds:
+            raise SystemExit(f"--merge: the saved results have seeds {saved['seeds']}, this run "
+                             f"{seeds}; a table of both would compare unlike numbers")
+        results = merged_with(saved, results, args.tasks, keep_env_rates=args.no_env_rates)
     print(report.describe_run(meta, report.agents_run_facts(results)), flush=True)
 
     if not args.no_env_rates:

@@ -272,3 +272,18 @@ def test_a_profiled_run_lists_where_its_time_went():
     text = report.profiles_markdown(results)
     assert "**PPO, CartPole-v1, rlcourse**" in text and got["top"][0]["function"] in text
     assert report.profiles_markdown({"tasks": {}, "profiles": []}) == ""
+
+
+def test_merge_keeps_the_saved_runs_of_the_tasks_not_run_again():
+    saved = {"machine": {"command": "python -m benchmarks"}, "seeds": [0, 1, 2],
+             "options": {"tasks": ["ppo", "sac"]}, "tasks": {"ppo": {"t": 1}, "sac": {"t": 2}},
+             "runs": [{"task": "ppo", "seed": 0}, {"task": "sac", "seed": 0}],
+             "env_rates": [{"env_id": "CartPole-v1"}]}
+    fresh = {"machine": {"command": "python -m benchmarks --tasks sac"}, "seeds": [0, 1, 2],
+             "options": {"tasks": ["sac"]}, "tasks": {}, "runs": [], "env_rates": []}
+    merged = agents.merged_with(saved, fresh, ["sac"], keep_env_rates=True)
+    assert merged["runs"] == [{"task": "ppo", "seed": 0}] and list(merged["tasks"]) == ["ppo"]
+    assert merged["options"]["tasks"] == ["ppo", "sac"]
+    assert merged["env_rates"] == saved["env_rates"]
+    assert "--tasks sac" in merged["machine"]["command"]
+    assert agents.merged_with(saved, fresh, ["sac"], keep_env_rates=False)["env_rates"] == []
