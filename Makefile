@@ -62,7 +62,7 @@ lock: $(BIN)/.installed
 
 # Side-by-side benchmarks, not part of `make test`: run them on an otherwise idle machine. Each
 # prints its table, saves JSON in benchmarks/results/ and regenerates book/appendix_speed.md.
-# Options go in BENCH_ARGS, e.g. make bench BENCH_ARGS="--seeds 5 --tasks ppo,sac".
+# Options go in BENCH_ARGS, e.g. make bench BENCH_ARGS="--seeds 3 --tasks ppo,sac" (default: 10 seeds, IQMs with 95 % intervals).
 # bench: rlcourse's agents against Stable-Baselines3 (the `bench` extra), interleaved by seed;
 # then a cProfile run of each library on every task whose target was missed.
 bench: $(BIN)/.installed

@@ -375,7 +375,7 @@ def _describe(result: dict[str, Any], task: Task) -> str:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m benchmarks",
                                      description="rlcourse's agents against Stable-Baselines3.")
-    parser.add_argument("--seeds", type=int, default=3, help="seeds 0 … N-1 (default 3)")
+    parser.add_argument("--seeds", type=int, default=10, help="seeds 0 … N-1 (default 10)")
     parser.add_argument("--tasks", default=",".join(TASKS),
                         help=f"comma-separated, from {','.join(TASKS)} (default: all)")
     parser.add_argument("--libraries", default="rlcourse,sb3",

@@ -19,6 +19,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from rlcourse import stats
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -105,8 +107,15 @@ def _number(x: float, digits: int) -> str:
     return f"{x:,.{digits}f}"
 
 
+SEEDS_FOR_INTERVALS = 10
+"""From this many seeds on, a cell is an IQM with its 95 % bootstrap interval (Agarwal et al.,
+2021); below it, a bootstrap over a handful of runs says little, and the cell shows the range."""
+
+
 def format_spread(values: Iterable[float], digits: int = 1, signed: bool = False) -> str:
-    """One value as is, several as ``min / median / max``; "—" when there are none."""
+    """One value as is; from :data:`SEEDS_FOR_INTERVALS` finite values on, ``IQM [low, high]``
+    (a 95 % stratified-bootstrap interval, with a fixed generator so that the page is the same
+    from the same results); otherwise ``min / median / max``; "—" when there are none."""
     values = list(values)
     if not values:
         return "—"
@@ -115,7 +124,19 @@ def format_spread(values: Iterable[float], digits: int = 1, signed: bool = False
         lambda x: _number(x, digits))
     if s.min == s.max:
         return fmt(s.min)
+    if len(values) >= SEEDS_FOR_INTERVALS and math.isfinite(s.max):
+        iv = stats.bootstrap_ci(stats.interquartile_mean, values, rng=np.random.default_rng(0))
+        return f"{fmt(iv.estimate)} [{fmt(iv.low)}, {fmt(iv.high)}]"
     return " / ".join(fmt(x) for x in (s.min, s.median, s.max))
+
+
+def cell_meaning(seeds: int) -> str:
+    if seeds >= SEEDS_FOR_INTERVALS:
+        return ("the interquartile mean with its 95 % stratified-bootstrap interval in brackets "
+                "(min / median / max where some run never reached the threshold)")
+    return (f"min / median / max (with fewer than {SEEDS_FOR_INTERVALS} seeds a bootstrap "
+            f"interval would say little; `--seeds {SEEDS_FOR_INTERVALS}` gives IQMs with 95 % "
+            f"intervals)")
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -216,9 +237,10 @@ def agents_markdown(results: dict[str, Any]) -> str:
     out = [markdown_table(["task", "library", "wall time (s)", "env steps/s", "final return",
                            "time to threshold (s)", "reached"], rows),
            "",
-           f"Each cell is min / median / max over {len(results['seeds'])} {seeds} (one value "
-           f"when they agree). *Final return*: mean deterministic return of 20 evaluation "
-           f"episodes after training (the same `rlcourse.core.evaluate` for both libraries). "
+           f"Each cell is {cell_meaning(len(results['seeds']))} over "
+           f"{len(results['seeds'])} {seeds} (one value when they agree). *Final return*: mean "
+           f"deterministic return of 20 evaluation episodes after training (the same "
+           f"`rlcourse.core.evaluate` for both libraries). "
            f"*Reached*: seeds whose training reached the threshold. Ratios are taken per seed "
            f"(the runs of one seed ran back to back) and summarised the same way; Δ is "
            f"rlcourse's final return minus SB3's."]

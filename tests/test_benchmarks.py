@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -64,6 +65,17 @@ def test_format_spread():
     assert report.format_spread([1.0, INF, INF]) == "1.0 / never / never"  # never is the largest
     assert report.format_spread([]) == "—"
     assert report.format_spread([-3.0, 0.0, 2.0], signed=True) == "-3.0 / 0.0 / +2.0"
+
+
+def test_ten_seeds_give_an_interquartile_mean_with_its_interval():
+    values = [float(v) for v in range(1, 11)]  # IQM: the mean of 3 … 8
+    cell = report.format_spread(values)
+    estimate, low, high = (float(x) for x in re.findall(r"[\d.]+", cell))
+    assert cell.startswith("5.5 [") and low < estimate < high
+    assert report.format_spread(values) == cell  # the same page from the same results
+    assert " / " in report.format_spread([*values[:-1], INF])  # a run that never got there
+    assert "interquartile mean" in report.cell_meaning(10)
+    assert "min / median / max" in report.cell_meaning(3)
 
 
 def test_paired_ratios_pair_by_seed_and_skip_unreached():
