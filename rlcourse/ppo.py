@@ -451,3 +451,234 @@ def _greedy(actor: nn.Module) -> Callable[[Any], Any]:
         return actor.greedy(torch.as_tensor(observation, dtype=torch.float32))
 
     return act
+
+
+# ---- trust regions: TRPO's natural-gradient step and PPO's adaptive KL penalty ----------------
+
+
+def categorical_kl(old_logits: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    r"""Exact mean KL of two categorical policies given by their logits, over the states.
+
+    $$\overline{\mathrm{KL}} = \frac{1}{B}\sum_s \sum_a \pi_\text{old}(a|s)
+      \big(\log\pi_\text{old}(a|s) - \log\pi_\theta(a|s)\big)$$
+
+    Unlike :func:`approx_kl` it sums over every action, so it needs no samples of the old
+    policy. ``old_logits`` and ``logits`` are ``[..., n_actions]``; returns a scalar (nats).
+    """
+    check_same_shape(old_logits=old_logits, logits=logits)
+    if logits.dim() < 1:
+        raise ValueError(f"logits must have an action axis, got shape {tuple(logits.shape)}")
+    old_log_pi = torch.log_softmax(old_logits, -1)
+    return (old_log_pi.exp() * (old_log_pi - torch.log_softmax(logits, -1))).sum(-1).mean()
+
+
+def _flat(tensors: Any) -> torch.Tensor:
+    return torch.cat([t.reshape(-1) for t in tensors])
+
+
+def fisher_vector_product(logits: torch.Tensor, params: Any, vector: torch.Tensor,
+                          damping: float = 0.0) -> torch.Tensor:
+    r"""$(F + \lambda I)\,v$ without forming $F$: the Hessian of the mean KL times ``vector``.
+
+    $$F = \nabla^2_\theta\,\overline{\mathrm{KL}}\big(\text{sg}[\pi_\theta] \,\|\, \pi_\theta\big)
+      \Big|_{\theta}, \qquad F v = \nabla_\theta\big((\nabla_\theta\overline{\mathrm{KL}})^\top
+      v\big)$$
+
+    The old policy is the current one with its gradient stopped, so the KL is 0 with gradient 0
+    here and only its curvature, the Fisher information matrix of the policy, is left. Two
+    backward passes (the second through the graph of the first) cost about as much as two
+    gradients, where $F$ itself would take $n^2$ numbers. ``logits`` ``[B, n_actions]`` come from
+    ``params`` (a sequence of tensors, with graph); ``vector`` is ``[n]``, ``n`` the parameters'
+    total size, in the order of ``params``; ``damping`` $\lambda \ge 0$ keeps $F + \lambda I$
+    invertible (an $F$ estimated from a batch is often singular). Returns ``[n]``, no graph.
+    """
+    params = list(params)
+    n = sum(p.numel() for p in params)
+    if vector.shape != (n,):
+        raise ValueError(f"vector must have shape ({n},), the parameters' total size, got "
+                         f"{tuple(vector.shape)}")
+    if not bool(torch.isfinite(vector).all()):
+        raise ValueError("vector contains NaN or inf")
+    if not damping >= 0:
+        raise ValueError(f"damping must be >= 0, got {damping}")
+    kl = categorical_kl(logits.detach(), logits)
+    # create_graph: the gradient must itself be differentiable for the second pass; the graph is
+    # kept so that conjugate gradient can ask for many products on the same logits.
+    grad = _flat(torch.autograd.grad(kl, params, create_graph=True))
+    product = _flat(torch.autograd.grad(grad @ vector.detach(), params, retain_graph=True))
+    return product + damping * vector.detach()
+
+
+def conjugate_gradient(matvec: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor,
+                       max_iters: int = 10, tol: float = 1e-10) -> torch.Tensor:
+    r"""Solve $A x = b$ for a symmetric positive-definite $A$ given only as ``matvec(v)`` = $Av$.
+
+    Conjugate gradient, from $x_0 = 0$: each iteration moves along a direction conjugate
+    ($p_i^\top A p_j = 0$) to all earlier ones, so in exact arithmetic it solves an $n$-dimensional
+    system in at most $n$ iterations, one ``matvec`` each, and after $k$ it has minimised
+    $\tfrac12 x^\top A x - b^\top x$ over the first $k$ directions. It stops once the residual
+    $\|b - Ax\| \le$ ``tol`` $\cdot \|b\|$ (so $b = 0$ returns $0$ at once) or after
+    ``max_iters`` iterations. ``b`` is ``[n]``; returns ``x`` ``[n]``. A direction with
+    $p^\top A p \le 0$ means $A$ is not positive definite: a ``ValueError``, not a wrong $x$.
+    """
+    if b.dim() != 1:
+        raise ValueError(f"b must be a vector [n], got shape {tuple(b.shape)}")
+    if not bool(torch.isfinite(b).all()):
+        raise ValueError("b contains NaN or inf")
+    if max_iters < 1 or tol < 0:
+        raise ValueError(f"need max_iters >= 1 and tol >= 0, got {max_iters} and {tol}")
+    b = b.detach()
+    x, r = torch.zeros_like(b), b.clone()  # r = b - A·0
+    p, rr = r.clone(), r @ r
+    stop = tol**2 * rr
+    for _ in range(max_iters):
+        if rr <= stop:  # converged (also b = 0): another step would divide 0 by 0
+            break
+        Ap = matvec(p)
+        if Ap.shape != b.shape:
+            raise ValueError(f"matvec returned shape {tuple(Ap.shape)}, expected "
+                             f"{tuple(b.shape)}")
+        curvature = p @ Ap
+        if not curvature > 0:
+            raise ValueError(f"the matrix is not positive definite: pᵀAp = {float(curvature):.3g} "
+                             "along a search direction")
+        alpha = rr / curvature
+        x, r = x + alpha * p, r - alpha * Ap
+        rr_next = r @ r
+        p, rr = r + (rr_next / rr) * p, rr_next
+    return x
+
+
+def natural_step_size(direction: torch.Tensor, fisher_direction: torch.Tensor,
+                      max_kl: float) -> float:
+    r"""How far to go along ``direction`` $x$ so that the quadratic model of the KL equals $\delta$.
+
+    $$\tfrac12 (\beta x)^\top F (\beta x) = \delta \iff \beta = \sqrt{\frac{2\delta}{x^\top F x}}$$
+
+    ``fisher_direction`` is $Fx$ (:func:`fisher_vector_product`), ``max_kl`` is $\delta > 0$.
+    """
+    check_same_shape(direction=direction, fisher_direction=fisher_direction)
+    if not max_kl > 0:
+        raise ValueError(f"max_kl must be > 0, got {max_kl}")
+    curvature = float(direction @ fisher_direction)
+    if not curvature > 0:
+        raise ValueError(f"xᵀFx must be > 0 for a step size, got {curvature:.3g}")
+    return math.sqrt(2 * max_kl / curvature)
+
+
+def backtracking_line_search(evaluate: Callable[[torch.Tensor], tuple[float, float]],
+                             full_step: torch.Tensor, max_kl: float, *, shrink: float = 0.5,
+                             max_backtracks: int = 10) -> tuple[torch.Tensor, float]:
+    r"""The largest step $\text{shrink}^k \cdot$ ``full_step`` ($k = 0, 1, \dots$) that improves the
+    surrogate and keeps the mean KL within ``max_kl``; zero if none does.
+
+    The quadratic model behind :func:`natural_step_size` is only a model: the true KL of the full
+    step can exceed $\delta$ and the surrogate can fall. ``evaluate(step)`` returns (the
+    surrogate's improvement, the mean KL) of the parameters moved by ``step``; a step is
+    accepted only if the improvement is $> 0$ and the KL $\le \delta$, so the constraint holds
+    by construction. Returns ``(step, fraction)``, ``(zeros, 0.0)`` when every try failed.
+    """
+    if not 0 < shrink < 1 or max_backtracks < 0:
+        raise ValueError(f"need 0 < shrink < 1 and max_backtracks >= 0, got {shrink} and "
+                         f"{max_backtracks}")
+    for k in range(max_backtracks + 1):
+        fraction = shrink**k
+        improvement, kl = evaluate(fraction * full_step)
+        if math.isfinite(improvement) and math.isfinite(kl) and improvement > 0 and kl <= max_kl:
+            return fraction * full_step, fraction
+    return torch.zeros_like(full_step), 0.0
+
+
+def adaptive_kl_coefficient(beta: float, kl: float, target_kl: float) -> float:
+    r"""PPO's adaptive KL penalty (Schulman et al., 2017, section 4): the next $\beta$.
+
+    $\beta \leftarrow 2\beta$ if $\mathrm{KL} > 1.5\,d_\text{targ}$ (the update moved too far:
+    penalise more), $\beta/2$ if $\mathrm{KL} < d_\text{targ}/1.5$ (too timid), else unchanged.
+    The factors 1.5 and 2 are the paper's; it notes the method is not sensitive to them.
+    """
+    if not (beta > 0 and target_kl > 0 and math.isfinite(kl) and kl >= 0):
+        raise ValueError(f"need beta > 0, target_kl > 0 and a finite kl >= 0, got {beta}, "
+                         f"{target_kl} and {kl}")
+    if kl > 1.5 * target_kl:
+        return 2.0 * beta
+    if kl < target_kl / 1.5:
+        return beta / 2.0
+    return beta
+
+
+def kl_penalty_loss(ratio: torch.Tensor, advantages: torch.Tensor, kl: torch.Tensor,
+                    beta: float) -> torch.Tensor:
+    r"""The policy loss of PPO's adaptive-KL variant: the unclipped surrogate minus $\beta$ KL.
+
+    $$L^\text{KLPEN} = \hat{\mathbb E}_t\big[r_t \hat A_t\big] - \beta\,\overline{\mathrm{KL}}
+      \big(\pi_{\theta_\text{old}} \,\|\, \pi_\theta\big)$$
+
+    negated for the optimiser. ``ratio`` and ``advantages`` share one shape; ``kl`` is a scalar
+    with graph (e.g. :func:`categorical_kl`); returns a scalar.
+    """
+    check_same_shape(ratio=ratio, advantages=advantages)
+    return -(ratio * advantages).mean() + beta * kl
+
+
+def _log_probs(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    return torch.log_softmax(logits, -1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+
+def trpo_step(actor: CategoricalHead, obs: torch.Tensor, actions: torch.Tensor,
+              advantages: torch.Tensor, *, max_kl: float = 0.01, damping: float = 0.1,
+              cg_iters: int = 10) -> dict[str, float]:
+    r"""One TRPO update of a categorical ``actor`` on a batch, in place; what it did.
+
+    Maximise the surrogate $\hat{\mathbb E}[r_t \hat A_t]$ subject to
+    $\overline{\mathrm{KL}}(\pi_\text{old}\|\pi_\theta) \le \delta$: the gradient $g$ of the
+    surrogate, $x \approx F^{-1} g$ by :func:`conjugate_gradient` on
+    :func:`fisher_vector_product`, the step $\beta x$ of :func:`natural_step_size`, then
+    :func:`backtracking_line_search` on the exact KL (:func:`categorical_kl`) of the batch's
+    states. Returns ``{"kl", "improvement", "fraction"}`` of the accepted step.
+    """
+    params = list(actor.parameters())
+    start = torch.nn.utils.parameters_to_vector(params).detach()
+    with torch.no_grad():
+        old_logits = actor(obs)
+    old_log_probs = _log_probs(old_logits, actions)
+    logits = actor(obs)
+    surrogate = (probability_ratio(_log_probs(logits, actions), old_log_probs)
+                 * advantages).mean()
+    gradient = _flat(torch.autograd.grad(surrogate, params, retain_graph=True))
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        return fisher_vector_product(logits, params, v, damping)
+
+    direction = conjugate_gradient(fvp, gradient, max_iters=cg_iters)
+    full_step = natural_step_size(direction, fvp(direction), max_kl) * direction
+
+    @torch.no_grad()
+    def evaluate(step: torch.Tensor) -> tuple[float, float]:
+        torch.nn.utils.vector_to_parameters(start + step, params)
+        new_logits = actor(obs)
+        ratio = torch.exp(_log_probs(new_logits, actions) - old_log_probs)
+        return (float((ratio * advantages).mean() - surrogate.detach()),
+                float(categorical_kl(old_logits, new_logits)))
+
+    step, fraction = backtracking_line_search(evaluate, full_step, max_kl)
+    improvement, kl = evaluate(step)  # leaves the actor at the accepted parameters
+    return {"kl": kl, "improvement": improvement, "fraction": fraction}
+
+
+def update_batch(env_id: EnvId, actor: nn.Module, critic: nn.Sequential, seed: int,
+                 **hyperparameters: Any) -> _Batch:
+    """One rollout of ``actor`` (``n_steps × n_envs`` transitions of :class:`PPOConfig`), flattened,
+    with its log-probabilities, the critic's values, GAE advantages and λ-returns: the data one
+    update works on, for experiments that compare update rules on the same batch."""
+    config = configure(PPOConfig, hyperparameters)
+    collector = RolloutCollector(env_id, config.n_envs, seed, who="update_batch",
+                                 actions=(gym.spaces.Discrete, gym.spaces.Box),
+                                 total_steps=config.n_steps * config.n_envs, progress=False)
+    seed_everything(seed)
+    with torch_threads(1), torch.inference_mode():
+        rollout = collector.collect(lambda obs, steps: actor.sample(torch.from_numpy(obs)).numpy(),
+                                    config.n_steps)
+    collector.close()
+    rules = PPORules(probability_ratio, ppo_clip_loss, value_loss, entropy_bonus, approx_kl)
+    with torch_threads(1):
+        return _advantages(rollout, actor, critic, config, rules)

@@ -122,6 +122,10 @@ CASES = [  # every figure function, called as its chapter calls it; axes: the pa
          kl=[[0.001, 0.002, 0.004, 0.01], [0.001, 0.01, 0.1, 1.0]],
          clip_fraction=[[0.0, 0.05, 0.1, 0.2], [np.nan] * 4],
          returns=[[200, 400, 500, 480], [200, 150, 60, 20]], axes=3),
+    case(ppo.kl_control, {"clipped": np.geomspace(1e-4, 0.02, 20),
+                          "no clip": np.geomspace(1e-4, 0.1, 20)},
+         {"clipped": np.linspace(0, 0.03, 20), "no clip": np.linspace(0, 0.05, 20)},
+         trpo_kl=0.009, trpo_improvement=0.02, max_kl=0.01, axes=2),
     # Chapter 5
     case(sac.entropy_vs_std, np.linspace(-3, 2, 20), np.linspace(-1.5, 3.5, 20),
          np.linspace(-2, 0.5, 20), uniform=np.log(2), axes=1),

@@ -320,3 +320,245 @@ def test_train_ppo_acts_in_a_box_action_space_with_a_gaussian_policy():
     assert action.shape == (1,) and action.dtype == np.float32 and -2.0 <= action[0] <= 2.0
     assert len(result.history) == 2 * 2_048 // (2 * 200)  # Pendulum truncates at 200 steps
     assert np.isfinite(result.info["entropy"]).all() and np.isfinite(result.info["kl"]).all()
+
+
+# ---- trust regions: categorical_kl, fisher_vector_product, conjugate_gradient, TRPO's step ----
+
+
+def tiny_policy(seed=0, dtype=torch.float64):
+    """A linear softmax policy over 3 actions from 4-d observations, and 10 observations."""
+    g = torch.Generator().manual_seed(seed)
+    weight = torch.randn(3, 4, generator=g, dtype=dtype).requires_grad_()
+    bias = torch.randn(3, generator=g, dtype=dtype).requires_grad_()
+    obs = torch.randn(10, 4, generator=g, dtype=dtype)
+    return weight, bias, obs
+
+
+def exact_fisher(weight, bias, obs):
+    """F = mean_s Σ_a π(a|s) ∇log π(a|s) ∇log π(a|s)ᵀ, from the Jacobian of every log π(a|s)."""
+    def log_pi(flat):
+        w, b = flat[:weight.numel()].reshape(weight.shape), flat[weight.numel():]
+        return torch.log_softmax(obs @ w.T + b, -1)
+
+    flat = torch.cat([weight.detach().reshape(-1), bias.detach()])
+    jacobian = torch.autograd.functional.jacobian(log_pi, flat)  # [states, actions, params]
+    pi = log_pi(flat).exp()
+    return torch.einsum("sa,sai,saj->ij", pi, jacobian, jacobian) / len(obs)
+
+
+def test_categorical_kl_hand_computed_and_zero_for_equal_policies():
+    old = torch.log(tensor([[0.5, 0.5], [0.9, 0.1]]))
+    new = torch.log(tensor([[0.25, 0.75], [0.9, 0.1]]))
+    expected = (0.5 * math.log(0.5 / 0.25) + 0.5 * math.log(0.5 / 0.75)) / 2
+    torch.testing.assert_close(ppo.categorical_kl(old, new), tensor(expected))
+    assert float(ppo.categorical_kl(old, old)) == pytest.approx(0.0, abs=1e-7)
+    with pytest.raises(ValueError, match="shape"):
+        ppo.categorical_kl(old, new[:1])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fisher_vector_product_equals_the_exact_fisher_times_v(seed):
+    weight, bias, obs = tiny_policy(seed)
+    fisher = exact_fisher(weight, bias, obs)
+    v = torch.randn(15, generator=torch.Generator().manual_seed(seed + 100), dtype=torch.float64)
+    got = ppo.fisher_vector_product(obs @ weight.T + bias, [weight, bias], v)
+    torch.testing.assert_close(got, fisher @ v)
+    assert not got.requires_grad
+    # The Fisher is positive semi-definite, so vᵀFv >= 0; it is not zero here.
+    assert float(v @ got) > 1e-6
+
+
+def test_fisher_vector_product_adds_the_damping_and_maps_zero_to_zero():
+    weight, bias, obs = tiny_policy()
+    logits = obs @ weight.T + bias
+    v = torch.linspace(-1, 1, 15, dtype=torch.float64)
+    plain = ppo.fisher_vector_product(logits, [weight, bias], v)
+    damped = ppo.fisher_vector_product(logits, [weight, bias], v, damping=0.3)
+    torch.testing.assert_close(damped, plain + 0.3 * v)
+    zero = ppo.fisher_vector_product(logits, [weight, bias], torch.zeros(15, dtype=torch.float64),
+                                     damping=0.3)
+    assert torch.all(zero == 0)
+
+
+def test_fisher_vector_product_is_not_the_hessian_of_a_kl_whose_old_policy_moves():
+    # Without the detach the KL compares the policy with itself: 0 for every θ, Hessian 0. The
+    # reference must differ from that (and from the zero "first derivative only" answer). Not
+    # along the all-ones vector, though: shifting every logit of a state equally changes no
+    # probability, so F·1 = 0 for this policy.
+    weight, bias, obs = tiny_policy()
+    logits = obs @ weight.T + bias
+    ones = ppo.fisher_vector_product(logits, [weight, bias], torch.ones(15, dtype=torch.float64))
+    assert float(ones.abs().max()) < 1e-12
+    got = ppo.fisher_vector_product(logits, [weight, bias], torch.linspace(-1, 1, 15,
+                                                                           dtype=torch.float64))
+    assert float(got.abs().max()) > 1e-3
+
+
+def test_fisher_vector_product_rejects_bad_vectors():
+    weight, bias, obs = tiny_policy()
+    logits = obs @ weight.T + bias
+    with pytest.raises(ValueError, match=r"shape \(15,\)"):
+        ppo.fisher_vector_product(logits, [weight, bias], torch.zeros(12, dtype=torch.float64))
+    with pytest.raises(ValueError, match="NaN"):
+        ppo.fisher_vector_product(logits, [weight, bias],
+                                  torch.full((15,), math.nan, dtype=torch.float64))
+    with pytest.raises(ValueError, match="damping"):
+        ppo.fisher_vector_product(logits, [weight, bias], torch.zeros(15, dtype=torch.float64),
+                                  damping=-1.0)
+
+
+def random_spd(n, seed, condition=100.0):
+    """A random symmetric positive-definite n×n matrix with eigenvalues from 1 to ``condition``."""
+    g = torch.Generator().manual_seed(seed)
+    q, _ = torch.linalg.qr(torch.randn(n, n, generator=g, dtype=torch.float64))
+    return q @ torch.diag(torch.linspace(1.0, condition, n, dtype=torch.float64)) @ q.T
+
+
+class Counting:
+    """A matrix known only through its products, which it counts."""
+
+    def __init__(self, matrix):
+        self.matrix, self.calls = matrix, 0
+
+    def __call__(self, v):
+        self.calls += 1
+        return self.matrix @ v
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_conjugate_gradient_solves_an_spd_system_in_at_most_n_products(seed):
+    n = 12
+    a = Counting(random_spd(n, seed))
+    b = torch.randn(n, generator=torch.Generator().manual_seed(seed + 50), dtype=torch.float64)
+    x = ppo.conjugate_gradient(a, b, max_iters=50, tol=1e-10)
+    assert float(torch.linalg.norm(a.matrix @ x - b)) <= 1e-9 * float(torch.linalg.norm(b))
+    assert a.calls <= n
+
+
+def test_conjugate_gradient_stops_at_the_tolerance():
+    # Two distinct eigenvalues: exact in two iterations, and a CG that ignored the tolerance would
+    # go on to divide a zero residual by a zero curvature.
+    q, _ = torch.linalg.qr(torch.randn(10, 10, generator=torch.Generator().manual_seed(3),
+                                       dtype=torch.float64))
+    a = Counting(q @ torch.diag(torch.tensor([1.0] * 5 + [4.0] * 5, dtype=torch.float64)) @ q.T)
+    b = torch.arange(1.0, 11.0, dtype=torch.float64)
+    x = ppo.conjugate_gradient(a, b, max_iters=10, tol=1e-8)
+    assert a.calls == 2 and torch.isfinite(x).all()
+    torch.testing.assert_close(a.matrix @ x, b)
+
+
+def test_conjugate_gradient_of_a_zero_right_hand_side_is_zero_without_products():
+    a = Counting(random_spd(4, 0))
+    x = ppo.conjugate_gradient(a, torch.zeros(4, dtype=torch.float64))
+    assert a.calls == 0 and torch.all(x == 0)
+
+
+def test_conjugate_gradient_stops_after_max_iters_with_the_best_point_of_those_directions():
+    a = Counting(random_spd(20, 1, condition=1e4))
+    b = torch.ones(20, dtype=torch.float64)
+    x1 = ppo.conjugate_gradient(a, b, max_iters=1)
+    assert a.calls == 1
+    # One iteration is exact line minimisation along b itself: x = (bᵀb / bᵀAb) b.
+    torch.testing.assert_close(x1, (b @ b) / (b @ a.matrix @ b) * b)
+    residuals = [float(torch.linalg.norm(a.matrix @ ppo.conjugate_gradient(a, b, max_iters=k) - b))
+                 for k in (1, 5, 20)]
+    assert residuals[2] < residuals[0] and residuals[2] < 1e-6 * residuals[0]
+
+
+def test_conjugate_gradient_refuses_what_it_cannot_solve():
+    indefinite = torch.diag(torch.tensor([1.0, -1.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="not positive definite"):
+        ppo.conjugate_gradient(lambda v: indefinite @ v, torch.tensor([0.0, 1.0],
+                                                                      dtype=torch.float64))
+    with pytest.raises(ValueError, match="NaN"):
+        ppo.conjugate_gradient(lambda v: v, torch.tensor([1.0, math.nan]))
+    with pytest.raises(ValueError, match="vector"):
+        ppo.conjugate_gradient(lambda v: v, torch.ones(2, 2))
+    with pytest.raises(ValueError, match="matvec returned shape"):
+        ppo.conjugate_gradient(lambda v: v[:1], torch.ones(2))
+
+
+def test_the_natural_step_puts_the_quadratic_kl_on_the_bound():
+    fisher = random_spd(6, 2)
+    x = torch.randn(6, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    beta = ppo.natural_step_size(x, fisher @ x, max_kl=0.02)
+    assert 0.5 * float((beta * x) @ fisher @ (beta * x)) == pytest.approx(0.02)
+    with pytest.raises(ValueError, match="xᵀFx"):
+        ppo.natural_step_size(x, -x, 0.02)
+    with pytest.raises(ValueError, match="max_kl"):
+        ppo.natural_step_size(x, fisher @ x, 0.0)
+
+
+def test_the_line_search_never_returns_a_step_that_breaks_the_bound():
+    # KL grows as the square of the step, the improvement rises then falls: along [0, 1] only
+    # fractions with KL <= 0.01 and improvement > 0 are acceptable.
+    full = torch.tensor([1.0, 0.0])
+
+    def evaluate(step):
+        t = float(step[0])
+        return t * (0.6 - t), 0.08 * t**2
+
+    for max_kl in (0.001, 0.005, 0.02, 0.1):
+        step, fraction = ppo.backtracking_line_search(evaluate, full, max_kl)
+        improvement, kl = evaluate(step)
+        assert kl <= max_kl and (fraction == 0.0 or improvement > 0)
+        assert fraction == 0.0 or evaluate(2 * step)[1] > max_kl or evaluate(2 * step)[0] <= 0
+    # The largest fraction that passes is taken: 1 and 0.5 fail (0.08 and 0.02 > 0.01), 0.25 holds.
+    assert ppo.backtracking_line_search(evaluate, full, 0.01)[1] == 0.25
+
+
+def test_the_line_search_returns_no_step_when_every_try_fails():
+    step, fraction = ppo.backtracking_line_search(lambda s: (-1.0, 0.0), torch.ones(3), 0.01,
+                                                  max_backtracks=4)
+    assert fraction == 0.0 and torch.all(step == 0)
+    step, fraction = ppo.backtracking_line_search(lambda s: (math.nan, 0.0), torch.ones(3), 0.01)
+    assert fraction == 0.0
+
+
+def test_the_adaptive_kl_coefficient_doubles_halves_or_keeps_beta():
+    assert ppo.adaptive_kl_coefficient(1.0, 0.016, target_kl=0.01) == 2.0
+    assert ppo.adaptive_kl_coefficient(1.0, 0.006, target_kl=0.01) == 0.5
+    for kl in (0.0067, 0.01, 0.015):  # inside [target / 1.5, 1.5 target]: unchanged
+        assert ppo.adaptive_kl_coefficient(1.0, kl, target_kl=0.01) == 1.0
+    with pytest.raises(ValueError, match="finite kl"):
+        ppo.adaptive_kl_coefficient(1.0, math.nan, 0.01)
+
+
+def test_the_kl_penalty_loss_is_the_negated_surrogate_plus_beta_kl():
+    ratio, adv = tensor([1.2, 0.9]), tensor([1.0, -2.0])
+    got = ppo.kl_penalty_loss(ratio, adv, tensor(0.05), beta=2.0)
+    torch.testing.assert_close(got, tensor(-(1.2 - 1.8) / 2 + 0.1))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_trpo_step_improves_the_surrogate_within_the_kl_bound(seed):
+    torch.manual_seed(seed)
+    actor = ppo.CategoricalHead(4, 2, (16,))
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(128, 4, generator=g)
+    actions = torch.randint(0, 2, (128,), generator=g)
+    advantages = torch.randn(128, generator=g)
+    before = [p.detach().clone() for p in actor.parameters()]
+    with torch.no_grad():
+        old_logits = actor(obs)
+    info = ppo.trpo_step(actor, obs, actions, advantages, max_kl=0.01)
+    with torch.no_grad():
+        kl = float(ppo.categorical_kl(old_logits, actor(obs)))
+    assert info["fraction"] > 0 and info["improvement"] > 0
+    assert kl == pytest.approx(info["kl"]) and kl <= 0.01
+    # The quadratic model is good for so small a step: the full step lands near δ.
+    assert kl > 0.005
+    assert any(not torch.equal(a, p) for a, p in zip(before, actor.parameters(), strict=True))
+
+
+def test_update_batch_is_one_rollout_with_its_advantages():
+    torch.manual_seed(0)
+    actor = ppo.CategoricalHead(4, 2, (8,))
+    critic = core.mlp([4, 8, 1])
+    batch = ppo.update_batch("CartPole-v1", actor, critic, seed=0, n_envs=2, n_steps=16,
+                             batch_size=32)
+    assert batch.obs.shape == (32, 4) and batch.actions.shape == (32,)
+    torch.testing.assert_close(batch.returns, batch.advantages + batch.old_values)
+    again = ppo.update_batch("CartPole-v1", actor, critic, seed=0, n_envs=2, n_steps=16,
+                             batch_size=32)
+    assert torch.equal(batch.obs, again.obs) and torch.equal(batch.actions, again.actions)

@@ -112,3 +112,29 @@ def epochs_sweep(epochs, *, kl, clip_fraction, returns, labels=("clipped",)):
             ax.set_title(name)
         axes[0].legend()
     return fig
+
+
+def kl_control(kl: dict[str, np.ndarray], improvement: dict[str, np.ndarray], *,
+               trpo_kl: float, trpo_improvement: float, max_kl: float):
+    """Mean KL from the old policy (left, log scale) and the surrogate's improvement (right) after
+    each epoch on one batch, one line per label; TRPO's single step as a star at epoch 1, and the
+    bound δ = ``max_kl`` as a dotted line.
+
+    ``kl`` and ``improvement`` map a label to one value per epoch (the same labels, lengths).
+    """
+    with plots.figure(ncols=2, size=(10, 3.6)) as (fig, (left, right)):
+        for label, values in kl.items():
+            epochs = np.arange(1, len(values) + 1)
+            left.semilogy(epochs, values, label=label)
+            right.plot(epochs, improvement[label], label=label)
+        left.semilogy([1], [trpo_kl], "k*", markersize=12, label="TRPO, one step")
+        right.plot([1], [trpo_improvement], "k*", markersize=12, label="TRPO, one step")
+        left.axhline(max_kl, color="grey", linestyle=":", label=rf"$\delta$ = {max_kl:g}")
+        left.set_ylabel(r"mean KL($\pi_{old}\,\|\,\pi$) over the batch")
+        right.set_ylabel(r"surrogate improvement $\hat E[r\hat A] - \hat E[\hat A]$")
+        left.set_title("how far the policy moved")
+        right.set_title("what it gained on the surrogate")
+        for ax in (left, right):
+            ax.set_xlabel("epochs on the batch")
+            ax.legend(fontsize=8)
+    return fig
