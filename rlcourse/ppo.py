@@ -1,5 +1,7 @@
 r"""Proximal policy optimisation (PPO): the probability ratio, the clipped surrogate, the value and
-entropy terms, the diagnostics that watch the trust region, and a vectorised PPO agent.
+entropy terms, the diagnostics that watch the trust region, and a vectorised PPO agent; then the
+trust region made explicit: TRPO's natural-gradient step (Fisher-vector products, conjugate
+gradient, step size, line search) and PPO's adaptive KL penalty.
 
 The rules work elementwise on tensors of any shape (a minibatch ``[B]``, a rollout ``[T, N]``)
 and reduce with a mean over *every* sample. ``log_probs`` are $\log\pi_\theta(a|s)$ of the
