@@ -158,9 +158,10 @@ _NOT_PROSE = [re.compile(r"^(>|#|:class:).*$", re.M), re.compile(r"\$\$.*?\$\$",
 _NUMBER = re.compile(r"(?<![\w.])[-−+]?\d[\d,]*(?:\.\d+)?(?![\w])")
 # Numbers in the prose that are facts, not results of a run (the reason is the value).
 NOT_RESULTS = {
-    ("05_sac", "−1600"): "Pendulum's return range, a property of the environment",
-    ("04_ppo", "32"): "the PPO paper's MuJoCo setting: 32 minibatches",
+    ("04_ppo", "32"): "settings: train_ppo's 32 steps per env; the PPO paper's 32 minibatches",
+    ("04_ppo", "256"): "a setting: a rollout of 32 steps × 8 envs, one minibatch of 256",
     ("04_ppo", "320"): "the PPO paper's MuJoCo setting: 10 epochs of 32 minibatches",
+    ("05_sac", "−1600"): "Pendulum's return range, a property of the environment",
 }
 
 
