@@ -73,10 +73,11 @@ def _train_and_evaluate(experiment: Experiment, seed: int, eval_episodes: int) -
                                                episodes=eval_episodes), cpu_seconds)
 
 
-def _run_pickled(payload: bytes) -> bytes:
+def _run_share(payload: bytes) -> bytes:
     # cloudpickle both ways: a lambda env factory goes in, a TrainResult whose act() is a
     # closure over the trained network comes out; the standard pickle handles neither.
-    return cloudpickle.dumps(_train_and_evaluate(*cloudpickle.loads(payload)))
+    jobs, eval_episodes = cloudpickle.loads(payload)
+    return cloudpickle.dumps([_train_and_evaluate(e, seed, eval_episodes) for e, seed in jobs])
 
 
 def run_experiments(experiments: Mapping[str, Experiment], seeds: Sequence[int], *,
@@ -84,8 +85,12 @@ def run_experiments(experiments: Mapping[str, Experiment], seeds: Sequence[int],
     """Train every experiment once per seed and evaluate each final greedy policy.
 
     With ``workers > 1`` the runs go to that many fresh worker processes (one core each: every
-    agent trains on one thread), in the order experiment × seed, so list the longest first;
-    progress bars are off there. Returns ``{name: [Run per seed]}`` in the order given.
+    agent trains on one thread), each a fixed share — every ``workers``-th run of the order
+    experiment × seed, so list the longest first to balance them; progress bars are off there.
+    The share is fixed, not taken from a queue, because a run's numbers depend on what its process
+    ran before (the BLAS's results depend on memory alignment): a queue hands the runs to
+    whichever worker is free, and the chapter would not give the same numbers twice. Returns
+    ``{name: [Run per seed]}`` in the order given.
     """
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
@@ -95,11 +100,13 @@ def run_experiments(experiments: Mapping[str, Experiment], seeds: Sequence[int],
         runs = [_train_and_evaluate(e, seed, eval_episodes) for _, e, seed in jobs]
     else:
         # spawn, not fork: forking a process that runs threads (a Jupyter kernel) can deadlock.
+        quiet = [(Experiment(e.train, e.env_id, e.total_steps,
+                             {"progress": False, **e.hyperparameters}), seed) for _, e, seed in jobs]
+        shares = [quiet[w::workers] for w in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            payloads = [cloudpickle.dumps((Experiment(e.train, e.env_id, e.total_steps,
-                                                      {"progress": False, **e.hyperparameters}),
-                                           seed, eval_episodes)) for _, e, seed in jobs]
-            runs = [cloudpickle.loads(b) for b in pool.map(_run_pickled, payloads)]
+            done = [cloudpickle.loads(b) for b in pool.map(
+                _run_share, [cloudpickle.dumps((share, eval_episodes)) for share in shares])]
+        runs = [done[i % workers][i // workers] for i in range(len(jobs))]
     out: dict[str, list[Run]] = {name: [] for name in experiments}
     for (name, _, _), run in zip(jobs, runs, strict=True):
         out[name].append(run)

@@ -152,7 +152,8 @@ def test_corrections_of_the_key_use_one_title_and_class_each(path):
 _NOT_PROSE = [re.compile(r"^(>|#|:class:).*$", re.M), re.compile(r"\$\$.*?\$\$", re.S)] + [
     re.compile(p) for p in (
         r"\$[^$]+\$", r"\{[a-z:]+\}`[^`]*`", r"`[^`]*`", r"\]\([^)]*\)",
-        r"(et al\.|[A-Z][\w'’]+)(,| and [A-Z][\w'’]+,?| & [A-Z][\w'’]+,?)? \(?(19|20)\d\d[a-z]?\)?",
+        r"(et al\.|[A-Z][\w'’]+)(,|\s+and\s+[A-Z][\w'’]+,?|\s+&\s+[A-Z][\w'’]+,?)?\s+\(?"
+        r"(19|20)\d\d[a-z]?\)?",
         r"\b([Cc]hapters?|Qs?|[Qq]uestions?|[Ss]ections?|Examples?|Figure|Exercise) ?\d+"
         r"(\.\d+)?([–-]\d+)?")]
 _NUMBER = re.compile(r"(?<![\w.])[-−+]?\d[\d,]*(?:\.\d+)?(?![\w])")
