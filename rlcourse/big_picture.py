@@ -101,7 +101,8 @@ def run_experiments(experiments: Mapping[str, Experiment], seeds: Sequence[int],
     else:
         # spawn, not fork: forking a process that runs threads (a Jupyter kernel) can deadlock.
         quiet = [(Experiment(e.train, e.env_id, e.total_steps,
-                             {"progress": False, **e.hyperparameters}), seed) for _, e, seed in jobs]
+                             {"progress": False, **e.hyperparameters}), seed)
+                 for _, e, seed in jobs]
         shares = [quiet[w::workers] for w in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             done = [cloudpickle.loads(b) for b in pool.map(
