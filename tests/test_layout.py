@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 import rlcourse
-from rlcourse import actor_critic, core, policy_gradient, ppo, q_learning, sac
+from rlcourse import actor_critic, core, policy_gradient, ppo, q_learning, sac, td3
 from rlcourse.grader.screen import LEARNER_MODULES
 
 AGENTS = {  # train function, its config, a tiny run (env, budget, hyperparameters)
@@ -34,6 +34,8 @@ AGENTS = {  # train function, its config, a tiny run (env, budget, hyperparamete
                            ("CartPole-v1", 64, {})),
     "train_ppo": (ppo.train_ppo, ppo.PPOConfig, ("CartPole-v1", 256, {"n_epochs": 1})),
     "train_sac": (sac.train_sac, sac.SACConfig,
+                  ("Pendulum-v1", 60, {"learning_starts": 40, "batch_size": 8})),
+    "train_td3": (td3.train_td3, td3.TD3Config,
                   ("Pendulum-v1", 60, {"learning_starts": 40, "batch_size": 8})),
 }
 
