@@ -29,6 +29,7 @@ from rlcourse.figures import (  # noqa: E402
     ppo,
     q_learning,
     sac,
+    td3,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -138,6 +139,11 @@ CASES = [  # every figure function, called as its chapter calls it; axes: the pa
                               for label in ("single critic", "twin critics")}, axes=1),
     case(sac.temperature, np.arange(100), np.geomspace(1, 0.01, 100), rng.normal(-1, 0.3, 100),
          target_entropy=-1.0, axes=2),
+    # Chapter 5, DDPG and TD3
+    case(td3.td3_beside_sac, {"Pendulum-v1": {"TD3": [history()], "SAC": [history()]},
+                              "ArmReach-v0": {"TD3": [history()], "SAC": [history()]}}, axes=2),
+    case(td3.ablation, {"TD3": rng.random(3), "no twin": 1 + rng.random(3)},
+         ylabel="Q", truth=0.0, axes=1),
     # Chapter 6
     case(gradient_flow.detach_comparison, {"detached": [history(), history()]},
          {"detached": [history(), history()]}, axes=2),
