@@ -198,3 +198,12 @@ def test_q_estimate_vs_return_measures_the_first_step():
     with torch.no_grad():
         q = result.model["critic"](s, result.model["actor"](s))[0]
     np.testing.assert_allclose(got["q"][0], q.item(), rtol=1e-5)
+
+
+@pytest.mark.training
+def test_td3_learns_pendulum_in_8_000_steps(seed):
+    result = td3.train_td3("Pendulum-v1", 8_000, seed=seed, progress=False)
+    returns = core.evaluate("Pendulum-v1", result.act, episodes=10)
+    # Random torques score about -1200. On the sweep's seeds 0, 1000, …, 9000 nine runs scored
+    # -143 to -113 and one -344 (it still failed from some starts): -500 leaves room for that.
+    assert returns.mean() > -500, returns
