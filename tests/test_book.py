@@ -163,6 +163,8 @@ NOT_RESULTS = {
     ("04_ppo", "256"): "a setting: a rollout of 32 steps × 8 envs, one minibatch of 256",
     ("04_ppo", "320"): "the PPO paper's MuJoCo setting: 10 epochs of 32 minibatches",
     ("05_sac", "−1600"): "Pendulum's return range, a property of the environment",
+    ("05_td3", "−1600"): "Pendulum's return range, a property of the environment",
+    ("05_td3", "50"): "ArmReach-v0's time limit, a property of the environment",
 }
 
 
