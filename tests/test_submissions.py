@@ -124,16 +124,17 @@ CURIOUS = "import inspect; print(inspect.signature(grading.check_close))"
     ids=["forged_points", "honest_curiosity"])
 def test_forged_points_earn_nothing_and_curiosity_costs_nothing(start, extra, points, tmp_path):
     """The untouched ``ppo`` release plus a cell that replaces the grading helpers through the
-    module's ``__dict__`` scores 0 (it scored 10 / 18 when the verdict was the learner's kernel's);
-    the correct solution plus a cell that prints a helper's signature scores 18 / 18 (it scored
-    0 when a static denylist refused ``import inspect``). ``rlcourse check`` gives the score."""
+    module's ``__dict__`` scores 0 (it scored 10 of its then 18 points when the verdict was the
+    learner's kernel's); the correct solution plus a cell that prints a helper's signature scores
+    full marks (it scored 0 when a static denylist refused ``import inspect``). ``rlcourse check``
+    gives the score, out of every point the notebook's tests carry."""
     a = Assignment("ppo")
     nb = copy.deepcopy(a.release) if start == "blank" else a.filled()
     nb.cells.insert(a.setup_index(nb) + 1, nbformat.v4.new_code_cell(extra))
     notebook = tmp_path / "ppo.ipynb"
     notebook.write_bytes(as_bytes(nb))
     report = cli.grade(notebook, tmp_path / "work")
-    assert (report.score, report.max_score) == (points(a), 18)
+    assert (report.score, report.max_score) == (points(a), a.max_score)
 
 
 def test_sac_feedback_charges_each_bug_once_and_names_a_missing_gradient(tmp_path):
