@@ -261,7 +261,8 @@ def test_sac_solves_pendulum_in_10_000_steps(seed):
 
 @pytest.mark.training
 def test_sac_learns_to_reach_and_broken_rules_do_not(seed):
-    """The exercise's training check: 2,000 steps on the arm, above -60 (random actions: -76).
+    """Like the exercise's check, on a smaller budget: 2,000 steps on the arm, above -60 (random
+    actions score about -125 on these episodes).
     With the entropy term's sign flipped in the actor's loss, the same budget stays below."""
     env = gym.make("ArmReach-v0")
     env.action_space.seed(0)
