@@ -83,8 +83,10 @@ class Assignment:
 
     @cached_property
     def reference_module(self) -> str:
-        """The rlcourse module the hidden tests compare against."""
-        for _, _, source in self.grade_cells:
+        """The rlcourse module the stubbed function's hidden tests compare against: the one that
+        defines its reference (one assignment can draw on two, e.g. sac on rlcourse.td3)."""
+        own = [s for _, _, s in self.grade_cells if self._uses(s, {self.stubbed})]
+        for source in own + [s for _, _, s in self.grade_cells]:
             found = re.search(r"import (rlcourse\.\w+) as reference", source)
             if found:
                 return found.group(1)

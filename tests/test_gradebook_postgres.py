@@ -199,7 +199,9 @@ def test_both_graders_succeed(graded):
 def test_one_submission_per_student_with_its_score(graded):
     a = graded["assignment"]
     want = {sid: (CASES[case].expected(a), a.max_score) for sid, case in STUDENTS.items()}
-    assert scores(graded["db_url"]) == want
+    # A score of 0 on every test of one student is the grader's trusted kernel stopping: the
+    # reason is only in the graders' logs, so show them.
+    assert scores(graded["db_url"]) == want, [log[-4000:] for log in graded["logs"]]
     db = graded["server"].connect("grader", graded["password"], "rlcourse")
     try:
         with db.cursor() as cur:
