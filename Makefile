@@ -12,7 +12,7 @@ export OMP_NUM_THREADS := 1
 
 ASSIGNMENTS := $(notdir $(wildcard solutions/*))
 
-.PHONY: book test test-grading lint exercises lock bench bench-course robustness clean
+.PHONY: book test test-grading lint exercises lock bench bench-course bench-grading robustness clean
 
 # The virtual environment, installed from the project's own files and rebuilt when they change.
 $(BIN)/.installed: pyproject.toml requirements.lock
@@ -74,6 +74,11 @@ bench: $(BIN)/.installed
 # bench-course: the book's cold build and warm rebuild, each chapter, autograding each assignment.
 bench-course: $(BIN)/.installed
 	$(BIN)/python -m benchmarks.course $(BENCH_ARGS)
+
+# bench-grading: a class (the solution handed in by 6 students) graded by `rlcourse grade` with 1
+# and with 2 workers, every assignment: notebooks per minute.
+bench-grading: $(BIN)/.installed
+	$(BIN)/python -m benchmarks.grading $(BENCH_ARGS)
 
 # robustness: every book assertion, every exercise's training check and every `training` test over
 # many seeds and in settings that change the floating-point path as another CPU would (several

@@ -329,6 +329,35 @@ def course_markdown(results: dict[str, Any]) -> str:
     return text
 
 
+def grading_markdown(results: dict[str, Any]) -> str:
+    """Notebooks graded per minute by ``rlcourse grade`` with each number of workers."""
+    by_assignment: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in results["rows"]:
+        by_assignment.setdefault(r["assignment"], {})[r["workers"]] = r
+    counts = sorted({r["workers"] for r in results["rows"]})
+
+    def cell(r: dict[str, Any] | None) -> str:
+        if r is None:
+            return "—"
+        return (f"{r['per_minute']:.1f} ({r['seconds']:.0f} s)"
+                + ("" if r["ok"] else " (**failed**)"))
+
+    rows = []
+    for a, runs in by_assignment.items():
+        first, last = runs.get(counts[0]), runs.get(counts[-1])
+        speedup = (f"{last['per_minute'] / first['per_minute']:.2f}×"
+                   if first and last and len(counts) > 1 else "—")
+        rows.append([f"`{a}`", str(next(iter(runs.values()))["students"]),
+                     *(cell(runs.get(w)) for w in counts), speedup])
+    head = ["assignment", "notebooks",
+            *(f"{w} worker{'s' if w > 1 else ''}: per minute (wall)" for w in counts),
+            f"speed-up, {counts[-1]} vs {counts[0]}"]
+    text = markdown_table(head, rows)
+    if results.get("errors"):
+        text += "\n\nFailures:\n\n" + "\n".join(map(_failure_item, results["errors"]))
+    return text
+
+
 def _failure_item(error: str) -> str:
     """A list item: the first line, then the rest of a (log) message in a code block."""
     first, *rest = re.sub(r"\x1b\[[0-9;]*m", "", error).strip().splitlines() or [""]
@@ -444,7 +473,8 @@ def load(name: str, directory: Path = RESULTS) -> dict[str, Any] | None:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
 
 
-def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> str:
+def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None,
+             grading: dict[str, Any] | None = None) -> str:
     """The "How fast is it" page, from the latest saved results of both commands."""
     parts = [
         "# How fast is it",
@@ -476,12 +506,27 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> st
     else:
         parts += ["Not measured yet on this checkout: run `make bench-course`.", ""]
     parts += [
+        "### A class graded in parallel",
+        "",
+        "`rlcourse grade ASSIGNMENT --workers N` splits a class by student and grades the "
+        "partitions side by side (the instructors' guide, \"A class: one machine, and beyond\"). "
+        "Each assignment's solution handed in by every student of a class, graded from scratch "
+        "(`autograde` and `generate_feedback`, processes and kernels started included) with one "
+        "worker and with two: notebooks per minute of wall time, and the wall time in brackets.",
+        "",
+    ]
+    if grading:
+        parts += [describe_run(grading["machine"]), "", grading_markdown(grading), ""]
+    else:
+        parts += ["Not measured yet on this checkout: run `make bench-grading`.", ""]
+    parts += [
         "## Reproduce",
         "",
         "```bash",
         "make bench          # agents against SB3: every task, 10 seeds (python -m benchmarks),",
         "                    # then profiles of missed targets (python -m benchmarks.profile)",
         "make bench-course   # book build, chapters, autograding (python -m benchmarks.course)",
+        "make bench-grading  # a class graded with 1 and 2 workers (python -m benchmarks.grading)",
         "# fewer or more: .venv/bin/python -m benchmarks --seeds 5 --tasks ppo,sac",
         "# a quick check of the harness: .venv/bin/python -m benchmarks --seeds 1 --tasks ppo "
         "--budget-scale 0.1",
@@ -495,6 +540,6 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None) -> st
 
 
 def write_appendix(results_dir: Path = RESULTS, path: Path = APPENDIX) -> Path:
-    path.write_text(appendix(load("agents", results_dir), load("course", results_dir)),
-                    encoding="utf-8")
+    path.write_text(appendix(load("agents", results_dir), load("course", results_dir),
+                             load("grading", results_dir)), encoding="utf-8")
     return path

@@ -606,6 +606,21 @@ def test_a_cleared_or_missing_grade_id_makes_an_ordinary_cell_and_ids_are_repair
     nbformat.validate(nb)
 
 
+def test_repaired_ids_are_the_same_every_time_and_clash_with_none():
+    """Grading a notebook twice gives the same feedback page: a repaired id is not random."""
+    def broken():
+        nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(str(k)) for k in range(4)])
+        nb.cells[0].id, nb.cells[1].id, nb.cells[2].id, nb.cells[3].id = "x", "x", "", "cell-1"
+        return nb
+
+    first, second = broken(), broken()
+    repair_cell_ids(first)
+    repair_cell_ids(second)
+    assert [c.id for c in first.cells] == [c.id for c in second.cells]
+    assert len({c.id for c in first.cells}) == 4 and first.cells[3].id == "cell-1"
+    nbformat.validate(first)
+
+
 def test_what_a_learner_wrote_is_sanitized_and_the_instructors_markdown_kept():
     a = Assignment(ASSIGNMENTS[0])
     instructors = next(c.source for c in a.source.cells if c.cell_type == "markdown")

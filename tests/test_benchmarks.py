@@ -96,8 +96,8 @@ def test_the_committed_summary_regenerates_the_committed_appendix():
     # The summaries are all the appendix needs: no history is committed, none is read.
     results = report.load("agents")
     assert all("history" not in run for run in results["runs"])
-    assert report.appendix(results, report.load("course")) == report.APPENDIX.read_text(
-        encoding="utf-8")
+    assert report.appendix(results, report.load("course"), report.load("grading")) == (
+        report.APPENDIX.read_text(encoding="utf-8"))
 
 
 # ---- the agents table on a synthetic benchmark --------------------------------------------------
@@ -233,8 +233,16 @@ def test_appendix_has_both_sections_dated_and_the_commands(tmp_path):
     assert "Not measured yet on this checkout: run `make bench-course`" in page
     assert "make bench" in page and "python -m benchmarks.course" in page
     report.save({**course_results(), "machine": meta}, "course", tmp_path)
+    assert "Not measured yet on this checkout: run `make bench-grading`" in page
     page = report.appendix(report.load("agents", tmp_path), report.load("course", tmp_path))
-    assert "Not measured yet" not in page and "autograde `ppo`" in page
+    assert "autograde `ppo`" in page and "run `make bench-course`" not in page
+    grading = {"kind": "grading", "machine": meta, "errors": [], "rows": [
+        {"assignment": "ppo", "workers": w, "students": 6, "seconds": s, "per_minute": 360 / s,
+         "ok": True} for w, s in ((1, 120.0), (2, 80.0))]}
+    report.save(grading, "grading", tmp_path)
+    page = report.write_appendix(tmp_path, tmp_path / "appendix.md").read_text(encoding="utf-8")
+    assert "Not measured yet" not in page
+    assert "| `ppo`      | 6         | 3.0 (120 s)" in page and "| 1.50×" in page
 
 
 def test_a_reduced_run_says_so():

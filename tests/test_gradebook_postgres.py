@@ -1,14 +1,18 @@
-"""The gradebook on PostgreSQL, with two graders at once: a real server, real nbgrader commands.
+"""The gradebook on PostgreSQL, with a class graded in two partitions at once: a real server,
+real nbgrader commands.
 
-README ("A class: one machine, and beyond"): where several graders autograde at once, the SQLite
-gradebook is replaced by PostgreSQL (``c.CourseDirectory.db_url =
-"postgresql+psycopg2://..."``). This checks that setup for real: a throwaway PostgreSQL cluster
-(Debian's server binaries, ``initdb`` and ``pg_ctl``) in a temporary directory, listening on a
-free localhost port with password authentication; a course whose config points its gradebook
-there; six students' submissions; two ``nbgrader autograde`` processes started at the same time,
-each grading half of the class (``--CourseDirectory.student_id_exclude``). Then every student
-has exactly one submission with the score computed from the notebook (tests/submissions.py), one
-grade row per test cell, and re-grading one student changes no other student's rows.
+docs/instructors.md ("A class: one machine, and beyond"): where several graders autograde at
+once, the SQLite gradebook is replaced by PostgreSQL (``c.CourseDirectory.db_url =
+"postgresql+psycopg2://..."``), and ``rlcourse grade ASSIGNMENT --workers N`` (or one
+``--partition K/N`` per machine) splits the class by student (rlcourse.grader.batch). This
+checks both for real: a throwaway PostgreSQL cluster (Debian's server binaries, ``initdb`` and
+``pg_ctl``) in a temporary directory, listening on a free localhost port with password
+authentication; a course whose config points its gradebook there; six students' submissions,
+graded in two partitions at once (two ``nbgrader autograde`` and ``generate_feedback`` runs,
+each skipping the other's students). Then every student has exactly one submission with the
+score computed from the notebook (tests/submissions.py), one grade row per test cell, the same
+cell scores and feedback pages as one sequential run on SQLite, and re-grading one student
+changes no other student's rows.
 
 The server binaries are a system package (``apt-get install postgresql``; ``.ci/run`` installs
 it). Without them this test fails rather than skips: a skipped check would pass for the wrong
@@ -23,23 +27,24 @@ import secrets
 import shutil
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import psycopg2
 import pytest
-from course import ENV, make_course, nbgrader
+from course import make_course, nbgrader
 from nbgrader.api import Gradebook
 from submissions import CASES, Assignment, as_bytes
+
+from rlcourse.grader import batch
 
 ASSIGNMENT = "policy_gradient"  # the assignment that autogrades fastest
 # Six students, three per grader; one solution each (the training check is the slow part).
 STUDENTS = {"ana": "solution", "ben": "solution", "chloe": "blank", "dev": "partly_wrong",
             "eva": "edited_tests", "femi": "deleted_tests"}
 HALVES = [["ana", "chloe", "eva"], ["ben", "dev", "femi"]]
-# Each grader excludes the other's half; both runs together stay well inside this bound.
+# Each partition excludes the other's half; both together stay well inside this bound.
 AUTOGRADE_SECONDS = 600
 
 pytestmark = pytest.mark.xdist_group("gradebook_postgres")  # one module fixture, one worker
@@ -122,7 +127,7 @@ def server():
 @pytest.fixture(scope="session")
 def graded(server, tmp_path_factory) -> dict:
     """The course with its gradebook in PostgreSQL (role ``grader``, database ``rlcourse``),
-    six submissions, autograded by two ``nbgrader autograde`` processes at once."""
+    six submissions, graded in two partitions at once (rlcourse.grader.batch)."""
     password = secrets.token_hex(16)
     admin = server.connect()
     admin.autocommit = True
@@ -137,27 +142,32 @@ def graded(server, tmp_path_factory) -> dict:
     course = make_course(tmp_path_factory.mktemp("pg") / "course", [ASSIGNMENT],
                          f"c.CourseDirectory.db_url = {db_url!r}")
     assert not (course / "gradebook.db").exists()  # the config's SQLite URL was overridden
-    for sid, case in STUDENTS.items():
-        path = course / "submitted" / sid / ASSIGNMENT / f"{ASSIGNMENT}.ipynb"
-        path.parent.mkdir(parents=True)
-        path.write_bytes(CASES[case].build(a))
-
+    handed_in = {sid: CASES[case].build(a) for sid, case in STUDENTS.items()}  # built once: a
+    hand_in(course, handed_in)  # case may draw new cell ids each time it is built
     start = time.monotonic()
-    runs = [subprocess.Popen([sys.executable, "-m", "nbgrader", "autograde", ASSIGNMENT,
-                              f"--CourseDirectory.student_id_exclude={','.join(other)}"],
-                             cwd=course, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True) for other in reversed(HALVES)]
-    try:
-        logs = [run.communicate(timeout=AUTOGRADE_SECONDS)[1] for run in runs]
-    finally:
-        for run in runs:
-            if run.poll() is None:
-                run.kill()
-                run.wait()
+    runs = batch.grade(course, ASSIGNMENT, parts=2, timeout=AUTOGRADE_SECONDS)
     wall = time.monotonic() - start
     print(f"\nautograded {len(STUDENTS)} students in 2 processes on PostgreSQL: {wall:.0f} s")
     return {"assignment": a, "course": course, "db_url": db_url, "server": server,
-            "password": password, "runs": runs, "logs": logs}
+            "password": password, "runs": runs, "handed_in": handed_in}
+
+
+def hand_in(course: Path, notebooks: dict[str, bytes]) -> None:
+    for sid, notebook in notebooks.items():
+        path = course / "submitted" / sid / ASSIGNMENT / f"{ASSIGNMENT}.ipynb"
+        path.parent.mkdir(parents=True)
+        path.write_bytes(notebook)
+
+
+@pytest.fixture(scope="session")
+def sequential(graded, tmp_path_factory) -> Path:
+    """The same submissions in a course of the repository's own config (SQLite), graded by one
+    process: what the partitions must reproduce."""
+    course = make_course(tmp_path_factory.mktemp("sequential") / "course", [ASSIGNMENT])
+    hand_in(course, graded["handed_in"])
+    (run,) = batch.grade(course, ASSIGNMENT, parts=1, timeout=AUTOGRADE_SECONDS)
+    assert run.returncode == 0, run.log[-4000:]
+    return course
 
 
 def scores(db_url: str) -> dict[str, tuple[float, float]]:
@@ -188,12 +198,28 @@ def grade_rows(graded: dict) -> list[tuple]:
 
 
 def test_both_graders_succeed(graded):
-    for other, run, log in zip(reversed(HALVES), graded["runs"], graded["logs"], strict=True):
-        assert run.returncode == 0, log[-4000:]
-        assert "There was an error processing" not in log, log[-4000:]
-        mine = set(STUDENTS) - set(other)
+    assert [run.students for run in graded["runs"]] == HALVES
+    for run in graded["runs"]:
+        assert run.returncode == 0, run.log[-4000:]
+        assert "There was an error processing" not in run.log, run.log[-4000:]
         for sid in STUDENTS:  # each grader graded its own half, and only that
-            assert (f"{sid}/{ASSIGNMENT}" in log) == (sid in mine), (sid, log[-4000:])
+            assert (f"{sid}/{ASSIGNMENT}" in run.log) == (sid in run.students), (sid, run.log)
+
+
+def test_partitions_give_the_sequential_grades_and_feedback(graded, sequential):
+    """Split in two against PostgreSQL or graded in one SQLite run: every test cell of every
+    student has the same score, and every feedback page is the same file."""
+    for sid in STUDENTS:
+        assert (cell_scores(graded["db_url"], sid)
+                == cell_scores(f"sqlite:///{sequential / 'gradebook.db'}", sid)), sid
+        page = Path("feedback", sid, ASSIGNMENT, f"{ASSIGNMENT}.html")
+        assert (graded["course"] / page).read_bytes() == (sequential / page).read_bytes(), sid
+
+
+def cell_scores(db_url: str, sid: str) -> dict[str, float | None]:
+    with Gradebook(db_url, "rlcourse") as gb:
+        nb = gb.find_submission_notebook(ASSIGNMENT, ASSIGNMENT, sid)
+        return {g.name: g.auto_score for g in nb.grades}
 
 
 def test_one_submission_per_student_with_its_score(graded):

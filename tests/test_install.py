@@ -2,12 +2,12 @@
 
 For CPython 3.11, 3.12 and 3.13 on Linux x86_64, macOS arm64 and Windows amd64, pip resolves,
 without installing anything (``--dry-run``) and isolated from this machine's pip configuration
-(which adds a local wheel folder), so that it sees only the public PyPI:
-
-- every pin of ``requirements.lock`` as a wheel for the target (``--no-deps``);
-- the project's own dependencies (``dependencies`` and the ``dev`` extra of ``pyproject.toml``)
-  with all of theirs, under ``-c requirements.lock``: this brings in what only that platform
-  needs (pywinpty on Windows, appnope on macOS) and fails on a pin that conflicts.
+(which adds a local wheel folder), so that it sees only the public PyPI, in one resolution per
+target: every pin of ``requirements.lock`` (``-r``: each must have a wheel for the target) and
+the project's own dependencies (``dependencies`` and the ``dev`` extra of ``pyproject.toml``)
+with all of theirs. That brings in what only that platform needs (pywinpty on Windows, appnope
+on macOS) and fails on a pin that conflicts with another or with what the project asks for:
+a learner's ``pip install -c requirements.lock -e '.[dev]'`` installs a subset of this.
 
 Each Python is taken at its first release (3.11.0, …), the strictest for ``Requires-Python``:
 a learner's Python may be old (Debian 12's is 3.11.2). pip chooses wheels for ``--platform`` and
@@ -15,7 +15,8 @@ a learner's Python may be old (Debian 12's is 3.11.2). pip chooses wheels for ``
 Python that runs it, so a Windows resolution would pull in Linux's CUDA libraries and leave out
 pywinpty; pip therefore runs here with its marker environment set to the target's.
 
-These tests need the network to PyPI; the 18 resolutions run in threads, six at a time.
+These tests need the network to PyPI; the 9 resolutions run in threads, all at once (pip
+waits on the network for about four fifths of a run).
 """
 
 from __future__ import annotations
@@ -151,17 +152,12 @@ def resolve(target: Target, requirements: list[str], workdir: Path) -> Resolutio
 
 
 @pytest.fixture(scope="session")  # built once per run, as test_submissions.klass says why
-def resolutions(tmp_path_factory) -> dict[tuple[str, str], Resolution]:
-    """(target id, "pins" or "project") -> pip's resolution. Six at a time: pip waits on the
-    network for about two thirds of a run, so six keep two cores busy."""
+def resolutions(tmp_path_factory) -> dict[str, Resolution]:
+    """Target id -> pip's resolution of the lock's pins and the project's requirements."""
     work = tmp_path_factory.mktemp("install")
-    jobs = {}
-    for target in TARGETS:
-        jobs[target.id, "pins"] = (target, ["--no-deps", "-r", str(LOCK)])
-        jobs[target.id, "project"] = (target, ["-c", str(LOCK), *project_requirements()])
-    with ThreadPoolExecutor(6) as pool:
-        futures = {key: pool.submit(resolve, target, requirements, work / "-".join(key))
-                   for key, (target, requirements) in jobs.items()}
+    requirements = ["-r", str(LOCK), *project_requirements()]
+    with ThreadPoolExecutor(len(TARGETS)) as pool:
+        futures = {t.id: pool.submit(resolve, t, requirements, work / t.id) for t in TARGETS}
         return {key: future.result() for key, future in futures.items()}
 
 
@@ -183,18 +179,13 @@ def test_the_learners_guide_takes_the_locked_torch_from_pytorchs_cpu_index():
 
 
 @pytest.mark.parametrize("target", TARGETS, ids=lambda t: t.id)
-def test_every_pin_has_a_wheel(target, resolutions):
-    result = resolutions[target.id, "pins"]
-    assert result.returncode == 0, result.explain(target, "a wheel for every pin of the lock")
-    assert result.packages == lock_pins(), f"{target}: pip resolved other versions than the pins"
-
-
-@pytest.mark.parametrize("target", TARGETS, ids=lambda t: t.id)
-def test_the_project_resolves_with_its_dependencies(target, resolutions):
-    result = resolutions[target.id, "project"]
+def test_the_lock_and_the_project_install(target, resolutions):
+    result = resolutions[target.id]
     assert result.returncode == 0, result.explain(
-        target, "the project's dependencies under -c requirements.lock")
+        target, "every pin of the lock with the project's dependencies")
     pins = lock_pins()
+    missing = sorted(set(pins) - set(result.packages))
+    assert not missing, f"{target}: pins pip did not take: {missing}"
     moved = {name: version for name, version in result.packages.items()
              if name in pins and pins[name] != version}
     assert not moved, f"{target}: pip went past the lock's pins: {moved}"
@@ -212,6 +203,6 @@ def test_an_unreachable_index_is_reported_as_such(tmp_path):
                            "six"], capture_output=True, text=True, timeout=120)
     assert done.returncode != 0
     message = Resolution("pip download six", done.returncode, done.stderr, {}).explain(
-        TARGETS[0], "a wheel for every pin of the lock")
+        TARGETS[0], "every pin of the lock with the project's dependencies")
     assert message.startswith("CPython 3.11 on linux: pip could not reach the package index — "
                               "this test needs the network to the public PyPI"), message

@@ -25,8 +25,6 @@ import html
 import os
 import re
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -36,6 +34,7 @@ from course import ENV, check_gradebook, gradebook, make_course, nbgrader, score
 from submissions import CASES, Assignment, as_bytes, assignments, handed_in
 
 from rlcourse.grader import cli, sandbox
+from rlcourse.grader.batch import grade as grade_class
 
 ASSIGNMENTS = assignments()
 # The class and the full corpus use the assignment that autogrades fastest.
@@ -354,27 +353,20 @@ def klass(tmp_path_factory) -> dict:
         plant(submitted[student_id(name)].parent, CASES[name], a, course)
     hashes = {sid: sha256(path) for sid, path in submitted.items()}
 
-    # Autograde in two processes, each excluding the other's half of the roster.
-    ids = sorted(roster)
-    halves = [ids[0::2], ids[1::2]]
+    # Autograded and feedback generated in two partitions at once, as docs/instructors.md says.
     start = time.monotonic()
-    runs = [subprocess.Popen([sys.executable, "-m", "nbgrader", "autograde", CLASS,
-                              f"--CourseDirectory.student_id_exclude={','.join(other)}"],
-                             cwd=course, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True) for other in reversed(halves)]
-    logs = [run.communicate(timeout=3600) for run in runs]
+    runs = grade_class(course, CLASS, parts=2, timeout=3600)
     wall = time.monotonic() - start
     print(f"\nautograded {len(roster)} students in 2 processes: {wall:.0f} s wall time")
-    for run, (_, err) in zip(runs, logs, strict=True):
-        assert run.returncode == 0, err[-4000:]
+    for run in runs:
+        assert run.returncode == 0, run.log[-4000:]
 
-    nbgrader("generate_feedback", CLASS, cwd=course)
     nbgrader("release_feedback", CLASS, cwd=course)
     for sid in roster:
         student(sid).act("fetch_feedback")
     nbgrader("export", cwd=course)
     return {"assignment": a, "course": course, "roster": roster, "submits": submits,
-            "submitted": submitted, "hashes": hashes, "logs": [e for _, e in logs],
+            "submitted": submitted, "hashes": hashes, "logs": [run.log for run in runs],
             "wall": wall, "homes": homes, "batch": batch, "exchange": exchange,
             "udp": udp, "unix": unix}
 

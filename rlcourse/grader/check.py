@@ -11,14 +11,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import nbformat
 from nbformat.notebooknode import NotebookNode
 from nbgrader import utils
 from nbgrader.api import Gradebook
 from nbgrader.coursedir import CourseDirectory
 from nbgrader.preprocessors import NbGraderPreprocessor
 
-from rlcourse.grader.read import NOT_GRADED, not_graded, refuse_special_files
+from rlcourse.grader.read import NOT_GRADED, not_graded, note_cell, refuse_special_files
 from rlcourse.grader.restore import grade_id, source_notebook
 from rlcourse.grader.screen import suspicious
 
@@ -26,9 +25,8 @@ from rlcourse.grader.screen import suspicious
 def _note(nb: NotebookNode, title: str, lines: list[str], after: str) -> None:
     shown = "\n".join(f"- {line}" for line in lines[:6])
     more = f"\n- … and {len(lines) - 6} more" if len(lines) > 6 else ""
-    nb.cells.insert(0, nbformat.v4.new_markdown_cell(
-        f"**A note from the grader.** {title}\n\n" + (shown + more).replace("\n", "\n\n")
-        + f"\n\n{after}"))
+    note_cell(nb, f"**A note from the grader.** {title}\n\n" + (shown + more).replace("\n", "\n\n")
+              + f"\n\n{after}", "rlcourse-note")
 
 
 class CheckSubmission(NbGraderPreprocessor):

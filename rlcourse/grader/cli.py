@@ -1,4 +1,5 @@
 """``rlcourse check NOTEBOOK``: grade a notebook exactly as the instructor's autograder would.
+(``rlcourse grade ASSIGNMENT``, the instructor's command for a whole class: rlcourse.grader.batch.)
 
 The learner's file is only read. A temporary nbgrader course directory gets the instructor's
 source (``solutions/<assignment>/``, hidden tests included) and a copy of the notebook as the
@@ -25,6 +26,7 @@ from pathlib import Path
 import nbformat
 from traitlets.config import PyFileConfigLoader
 
+from rlcourse.grader import batch
 from rlcourse.grader.kernel import LimitedKernelManager
 from rlcourse.grader.read import unreadable
 
@@ -271,12 +273,59 @@ def print_report(report: Report) -> None:
               f"{report.feedback}")
 
 
-def main(argv: list[str] | None = None) -> int:
+def grade_class(args: argparse.Namespace) -> int:
+    try:
+        only, parts = batch.parse_partition(args.partition) if args.partition else (None,
+                                                                                    args.workers)
+        runs = batch.grade(args.course.resolve(), args.assignment, parts, only,
+                           args.nbgrader_options)
+    except ValueError as error:
+        print(f"rlcourse grade: {error}", file=sys.stderr)
+        return 2
+    for run in runs:
+        status = "done" if run.returncode == 0 else f"FAILED (exit {run.returncode})"
+        print(f"partition of {len(run.students)} students: {status} in {run.seconds:.0f} s")
+        if run.returncode != 0:
+            print(run.log[-4000:], file=sys.stderr)
+    return 0 if all(run.returncode == 0 for run in runs) else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rlcourse", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check", help="grade a notebook as the autograder would")
     check.add_argument("notebook", type=Path)
-    args = parser.parse_args(argv)
+    klass = sub.add_parser("grade", help="autograde a class and generate its feedback, split by "
+                           "student into partitions graded side by side (rlcourse.grader.batch)")
+    klass.add_argument("assignment")
+    klass.add_argument("--course", type=Path, default=Path.cwd(),
+                       help="the nbgrader course directory (default: this folder)")
+    split = klass.add_mutually_exclusive_group()
+    split.add_argument("--workers", type=int, default=1,
+                       help="partitions graded at once on this machine (default 1)")
+    split.add_argument("--partition", metavar="K/N",
+                       help="grade partition K of N alone (one pod of a Kubernetes indexed Job)")
+    klass.epilog = ("Options for nbgrader go after --, e.g. "
+                    "rlcourse grade q_learning -- --CourseDirectory.db_url=...")
+    return parser
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    """The command line; what follows ``--`` is passed to nbgrader (``grade`` only)."""
+    argv = list(argv)
+    cut = argv.index("--") if "--" in argv else len(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv[:cut])
+    args.nbgrader_options = argv[cut + 1:]
+    if args.nbgrader_options and args.command != "grade":
+        parser.error("only `rlcourse grade` passes options after -- to nbgrader")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if args.command == "grade":
+        return grade_class(args)
 
     workdir = Path(tempfile.mkdtemp(prefix="rlcourse-check-"))
     try:

@@ -37,8 +37,7 @@ MAX_NOTEBOOK_BYTES = 32 * 2**20  # an exercise notebook is well under 1 MB witho
 def not_graded(nb: NotebookNode, message: str) -> None:
     """Mark ``nb`` as not to be run: every test will score 0 with ``message``."""
     nb.metadata.setdefault("rlcourse", {})[NOT_GRADED] = message
-    nb.cells.insert(0, nbformat.v4.new_markdown_cell(
-        "**Not graded.** " + message.replace("\n", "\n\n")))
+    note_cell(nb, "**Not graded.** " + message.replace("\n", "\n\n"), "rlcourse-not-graded")
 
 
 def _kind(mode: int) -> str:
@@ -117,14 +116,35 @@ def clean_metadata(nb: NotebookNode) -> None:
 def repair_cell_ids(nb: NotebookNode) -> None:
     """Give every cell a valid id of its own (nbformat's rule): a cell id that is missing, empty
     or a copy of another's (a pasted cell, an old editor) would otherwise fail the graded
-    notebook's validation when nbgrader writes it."""
+    notebook's validation when nbgrader writes it. The new id is made from the cell's position,
+    not drawn at random, so that grading a notebook twice gives the same feedback page."""
     if (nb.nbformat, nb.nbformat_minor) < (4, 5):  # no cell ids before nbformat 4.5
         return
     seen = set()
-    for cell in nb.cells:
+    for index, cell in enumerate(nb.cells):
         if not re.fullmatch(r"[a-zA-Z0-9_-]{1,64}", str(cell.get("id", ""))) or cell.id in seen:
-            cell.id = nbformat.v4.new_code_cell().id
+            cell.id = unused_id(nb, f"cell-{index}")
         seen.add(cell.id)
+
+
+def unused_id(nb: NotebookNode, base: str) -> str:
+    """``base``, or ``base-1``, ``base-2``, … : the first that no cell of ``nb`` has."""
+    taken = {str(cell.get("id", "")) for cell in nb.cells}
+    new, k = base, 0
+    while new in taken:
+        k += 1
+        new = f"{base}-{k}"
+    return new
+
+
+def note_cell(nb: NotebookNode, text: str, name: str) -> None:
+    """A markdown cell of the grader's on top of ``nb``, with an id made from ``name``."""
+    if (nb.nbformat, nb.nbformat_minor) >= (4, 5):
+        cell = nbformat.v4.new_markdown_cell(text, id=unused_id(nb, name))
+    else:  # no cell ids before nbformat 4.5
+        cell = nbformat.v4.new_markdown_cell(text)
+        del cell["id"]
+    nb.cells.insert(0, cell)
 
 
 def refuse_special_files(submitted: Path, autograded: Path) -> list[str]:

@@ -12,6 +12,7 @@ order go back into the instructor's order, each with the learner's own cells tha
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,8 @@ from nbformat.notebooknode import NotebookNode
 from nbgrader.api import MissingEntry
 from nbgrader.coursedir import CourseDirectory
 from nbgrader.preprocessors import OverwriteCells
+
+from rlcourse.grader.read import unused_id
 
 
 def source_notebook(config: Any, assignment: str, notebook: str) -> NotebookNode | None:
@@ -139,6 +142,9 @@ class RestoreCells(OverwriteCells):
             cell = self.missing_cell_transform(
                 next(c for c in source.source_cells if c.name == name),
                 grade_cells[name].max_score, is_solution=name in solutions)
+            if (nb.nbformat, nb.nbformat_minor) >= (4, 5):  # nbgrader's cell gets an id only
+                # when the notebook is written, drawn at random: one made from the name instead
+                cell.id = unused_id(nb, "restored-" + re.sub(r"[^a-zA-Z0-9_-]", "-", name)[:48])
             at = order.index(name)
             earlier = [p for p in map(position, order[:at]) if p is not None]
             later = [p for p in map(position, order[at + 1:]) if p is not None]
