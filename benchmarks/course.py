@@ -157,6 +157,18 @@ def measure_ci(workdir: Path, timeout: float) -> dict[str, Any]:
 # ---- the command --------------------------------------------------------------------------------
 
 
+def chosen_assignments(parser: argparse.ArgumentParser, option: str | None) -> list[str]:
+    """The assignments named by ``--assignments`` (comma-separated), or every one with a
+    ``solutions/<name>/<name>.ipynb``; an unknown name is a usage error."""
+    available = sorted(p.parent.name for p in ROOT.glob("solutions/*/*.ipynb")
+                       if p.stem == p.parent.name)
+    assignments = option.split(",") if option else available
+    missing = sorted(set(assignments) - set(available))
+    if missing:
+        parser.error(f"no solutions/<name>/<name>.ipynb for: {', '.join(missing)}")
+    return assignments
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.course",
                                      description=__doc__.splitlines()[0])
@@ -180,12 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         args.results = report.RESULTS if full else Path(tempfile.gettempdir()) / "rlcourse-bench"
     if args.appendix is None:
         args.appendix = report.APPENDIX if full else args.results / "appendix_speed.md"
-    available = sorted(p.parent.name for p in ROOT.glob("solutions/*/*.ipynb")
-                       if p.stem == p.parent.name)
-    assignments = args.assignments.split(",") if args.assignments else available
-    missing = sorted(set(assignments) - set(available))
-    if missing:
-        parser.error(f"no solutions/<name>/<name>.ipynb for: {', '.join(missing)}")
+    assignments = chosen_assignments(parser, args.assignments)
 
     meta = report.machine(" ".join(["python -m benchmarks.course", *sys.argv[1:]]))
     print(report.describe_run(meta), flush=True)
@@ -217,12 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             shutil.rmtree(workdir, ignore_errors=True)
 
-    print()
-    print(report.course_markdown(results))
-    path = report.save(results, "course", args.results)
-    page = report.write_appendix(args.results, args.appendix)
-    print(f"\nresults: {path}\nappendix: {page}")
-    return 1 if results["errors"] else 0
+    return report.finish(results, report.course_markdown(results), args.results, args.appendix)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import report
-from benchmarks.course import quiet_env
+from benchmarks.course import chosen_assignments, quiet_env
 
 ROOT = report.ROOT
 WORKERS = (1, 2)
@@ -82,12 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--appendix", type=Path, help="the page to regenerate (default "
                         "book/appendix_speed.md; for a partial run, one in the results folder)")
     args = parser.parse_args(argv)
-    available = sorted(p.parent.name for p in ROOT.glob("solutions/*/*.ipynb")
-                       if p.stem == p.parent.name)
-    assignments = args.assignments.split(",") if args.assignments else available
-    missing = sorted(set(assignments) - set(available))
-    if missing:
-        parser.error(f"no solutions/<name>/<name>.ipynb for: {', '.join(missing)}")
+    assignments = chosen_assignments(parser, args.assignments)
     full = not args.assignments
     if args.results is None:
         args.results = report.RESULTS if full else Path(tempfile.gettempdir()) / "rlcourse-bench"
@@ -111,12 +106,7 @@ def main(argv: list[str] | None = None) -> int:
                       + ("" if row["ok"] else " (FAILED)"), flush=True)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
-    print()
-    print(report.grading_markdown(results))
-    path = report.save(results, "grading", args.results)
-    page = report.write_appendix(args.results, args.appendix)
-    print(f"\nresults: {path}\nappendix: {page}")
-    return 1 if results["errors"] else 0
+    return report.finish(results, report.grading_markdown(results), args.results, args.appendix)
 
 
 if __name__ == "__main__":

@@ -539,6 +539,17 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None,
     return "\n".join(parts)
 
 
+def finish(results: dict[str, Any], markdown: str, results_dir: Path, page: Path) -> int:
+    """The end of a benchmark command: its table printed, its results saved under their kind,
+    the appendix regenerated; exit 1 if anything failed."""
+    print()
+    print(markdown)
+    path = save(results, results["kind"], results_dir)
+    written = write_appendix(results_dir, page)
+    print(f"\nresults: {path}\nappendix: {written}")
+    return 1 if results["errors"] else 0
+
+
 def write_appendix(results_dir: Path = RESULTS, path: Path = APPENDIX) -> Path:
     path.write_text(appendix(load("agents", results_dir), load("course", results_dir),
                              load("grading", results_dir)), encoding="utf-8")
