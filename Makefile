@@ -21,14 +21,14 @@ $(BIN)/.installed: pyproject.toml requirements.lock
 	$(BIN)/pip install --quiet -c requirements.lock -e '.[dev]'
 	touch $@
 
-# Execute every chapter (cached in book/_build/.jupyter_cache) and build the HTML book.
-# -W turns warnings (a failing cell, a broken reference) into a failed build.
+# Execute every chapter (cached in book/_build/.jupyter_cache), one per core at a time, and build
+# the HTML book: `jupyter-book build book --warningiserror --keep-going` with Sphinx's parallel
+# read (book/build.py). A warning (a failing cell, a broken reference) fails the build.
 book: $(BIN)/.installed
-	$(BIN)/jupyter-book build book --warningiserror --keep-going --quiet
-	@echo "The book is built: open $(CURDIR)/book/_build/html/index.html"
+	$(BIN)/python book/build.py
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check rlcourse tests benchmarks book/_ext jupyterhub
+	$(BIN)/ruff check rlcourse tests benchmarks book/_ext book/build.py jupyterhub
 
 # Every check: lint, the executed book, then pytest (units, autograder round trip, browser).
 # pytest's exit 5 means it collected no test at all, which here always means something broke.

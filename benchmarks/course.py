@@ -7,10 +7,12 @@ execution time, and autograding each assignment (optionally also ``.ci/run`` on 
 
 Nothing in the checkout is touched: the book is built in a temporary copy of ``book/`` (the rest
 of the repository linked beside it, so relative links still resolve) with no cache, once cold and
-once more with nothing changed (warm). A chapter's cold execution time is the one jupyter-cache
-recorded during the cold build. Each assignment is autograded in a temporary nbgrader course:
-its source is released, the solution notebook submitted, and ``nbgrader autograde`` timed as a
-whole (process and kernel start included), as an instructor runs it.
+once more with nothing changed (warm), by ``book/build.py`` as ``make book`` runs it. A chapter's
+cold execution time is the one jupyter-cache recorded during the cold build, which executes one
+chapter per core at a time: on two cores each chapter shares the machine with another. Each
+assignment is autograded in a temporary nbgrader course: its source is released, the solution
+notebook submitted, and ``nbgrader autograde`` timed as a whole (process and kernel start
+included), as an instructor runs it.
 """
 
 from __future__ import annotations
@@ -34,8 +36,7 @@ TARGETS = {"cold_build_s": 8 * 60, "warm_build_s": 30, "autograde_s": 30, "ci_s"
            # each chapter's cold execution (chapters 1 and 4: 60 s; the others 90 s)
            "chapter_s": {"01_q_learning": 60, "04_ppo": 60}, "other_chapter_s": 90}
 # The same command as `make book`.
-BOOK_BUILD = [str(BIN / "jupyter-book"), "build", "book", "--warningiserror", "--keep-going",
-              "--quiet"]
+BOOK_BUILD = [sys.executable, "book/build.py"]
 STUDENT = "solution"
 
 

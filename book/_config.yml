@@ -61,6 +61,8 @@ sphinx:
     offline_book: _ext
     # Every chapter's download button offers the executed notebook, with an install cell first.
     notebooks: _ext
+    # Declares three of Jupyter Book's own extensions safe for parallel reading (book/build.py).
+    parallel_read: _ext
   # Merge the theme options below into those Jupyter Book makes from `repository` and
   # `launch_buttons` (the default, replacing them, would drop both).
   recursive_update: true

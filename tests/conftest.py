@@ -34,10 +34,8 @@ def book_html() -> Path:
     """The executed HTML book; built here (cached) if `make book` has not built it yet."""
     html = ROOT / "book" / "_build" / "html"
     if not (html / "index.html").is_file():
-        done = subprocess.run(
-            [Path(sys.executable).parent / "jupyter-book", "build", str(ROOT / "book"),
-             "--warningiserror", "--keep-going", "--quiet"],
-            capture_output=True, text=True)
+        done = subprocess.run([sys.executable, ROOT / "book" / "build.py"],
+                              capture_output=True, text=True)
         assert done.returncode == 0, f"the book did not build:\n{done.stdout[-3000:]}"
     return html
 

@@ -1,0 +1,26 @@
+"""Sphinx extension: let the book's pages be read in parallel (``book/build.py``).
+
+Sphinx reads pages in parallel only when every loaded extension declares that it may, and three
+that Jupyter Book 1 loads declare nothing (their ``setup`` returns None), so Sphinx would warn
+and read serially: sphinx-mathjax-offline (it copies MathJax's files once the build has
+finished), sphinx_multitoc_numbering (it replaces how the main process numbers sections, after
+every page is read) and sphinx_jupyterbook_latex (transforms for the LaTeX builder alone). None
+of them keeps anything in the environment that a reading process would have to hand back to
+the main one, which is what parallel reading needs; this declares it for them.
+"""
+
+from __future__ import annotations
+
+UNDECLARED = ("sphinx-mathjax-offline", "sphinx_multitoc_numbering", "sphinx_jupyterbook_latex")
+
+
+def declare_parallel_read_safe(app, config) -> None:
+    for name in UNDECLARED:
+        extension = app.extensions.get(name)
+        if extension is not None and extension.parallel_read_safe is None:
+            extension.parallel_read_safe = True
+
+
+def setup(app):
+    app.connect("config-inited", declare_parallel_read_safe)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}
