@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -261,3 +264,46 @@ def test_every_algorithm_box_names_the_rules_that_implement_it():
             assert names, f"{chapter}, {number}: a line names no rlcourse rule: {step[:60]!r}"
             missing = [n for n in names if not resolves(n)]
             assert not missing, f"{chapter}, {number}: {missing} are not in rlcourse"
+
+
+PAGE = """---
+jupytext:
+  text_representation:
+    format_name: myst
+kernelspec:
+  name: python3
+  display_name: Python 3
+---
+# Page {i}
+
+```{{code-cell}} ipython3
+import os
+print(os.getppid())
+```
+"""
+
+
+def test_the_build_reads_pages_in_parallel(tmp_path):
+    """``book/build.py`` on a book of eight one-cell pages, with the book's own config and
+    extensions: it builds, and the pages' kernels were started by two processes (Sphinx's
+    parallel read; a serial build starts every kernel from one). Run cold, so the reading
+    processes meet no cache: they would both create its database (book/_ext/parallel_read.py)."""
+    book = tmp_path / "book"
+    for folder in ("_ext", "_static"):
+        shutil.copytree(BOOK / folder, book / folder)
+    for name in ("_config.yml", "references.bib", "references.md", "build.py"):
+        shutil.copy(BOOK / name, book)
+    (book / "intro.md").write_text("# A book of eight pages\n")
+    pages = [f"p{i}" for i in range(8)]
+    for i, name in enumerate(pages):
+        (book / f"{name}.md").write_text(PAGE.format(i=i))
+    (book / "_toc.yml").write_text(yaml.safe_dump({
+        "format": "jb-book", "root": "intro",
+        "chapters": [{"file": name} for name in [*pages, "references"]]}))
+
+    done = subprocess.run([sys.executable, book / "build.py", "--jobs", "2"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, f"the book did not build:\n{done.stderr[-3000:]}"
+    parents = {downloaded(book / "_build" / "html", name).cells[-1].outputs[0].text.strip()
+               for name in pages}
+    assert len(parents) == 2, f"the kernels' parent processes: {parents}"
