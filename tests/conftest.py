@@ -36,7 +36,8 @@ def book_html() -> Path:
     if not (html / "index.html").is_file():
         done = subprocess.run([sys.executable, ROOT / "book" / "build.py"],
                               capture_output=True, text=True)
-        assert done.returncode == 0, f"the book did not build:\n{done.stdout[-3000:]}"
+        # Sphinx writes its warnings and errors (a failing cell) to stderr.
+        assert done.returncode == 0, f"the book did not build:\n{done.stderr[-3000:]}"
     return html
 
 
