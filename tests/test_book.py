@@ -278,7 +278,7 @@ kernelspec:
 
 ```{{code-cell}} ipython3
 import os
-print(os.getppid())
+print(os.getppid(), "page {i}")
 ```
 """
 
@@ -287,7 +287,9 @@ def test_the_build_reads_pages_in_parallel(tmp_path):
     """``book/build.py`` on a book of eight one-cell pages, with the book's own config and
     extensions: it builds, and the pages' kernels were started by two processes (Sphinx's
     parallel read; a serial build starts every kernel from one). Run cold, so the reading
-    processes meet no cache: they would both create its database (book/_ext/parallel_read.py)."""
+    processes meet no cache: they would both create its database (book/_ext/parallel_read.py).
+    Each page's code differs (it prints the page's number): jupyter-cache keys a notebook by its
+    code, and pages with the same code would race for one cache record, as no two chapters do."""
     book = tmp_path / "book"
     for folder in ("_ext", "_static"):
         shutil.copytree(BOOK / folder, book / folder)
@@ -304,6 +306,6 @@ def test_the_build_reads_pages_in_parallel(tmp_path):
     done = subprocess.run([sys.executable, book / "build.py", "--jobs", "2"],
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, f"the book did not build:\n{done.stderr[-3000:]}"
-    parents = {downloaded(book / "_build" / "html", name).cells[-1].outputs[0].text.strip()
+    parents = {downloaded(book / "_build" / "html", name).cells[-1].outputs[0].text.split()[0]
                for name in pages}
     assert len(parents) == 2, f"the kernels' parent processes: {parents}"
