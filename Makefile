@@ -33,14 +33,14 @@ lint: $(BIN)/.installed
 # Every check: lint, the executed book, then pytest (units, autograder round trip, browser).
 # pytest's exit 5 means it collected no test at all, which here always means something broke.
 test: $(BIN)/.installed lint book
-	$(BIN)/pytest -n 2 --dist loadgroup -q --durations=15; rc=$$?; \
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder -q --durations=15; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the test suite is missing"; fi; \
 	exit $$rc
 
 # Grading that holds (tests/test_submissions.py, part of `make test`) alone: every bad submission
 # of the corpus through `rlcourse check` and nbgrader, and a 34-student class through the exchange.
 test-grading: $(BIN)/.installed
-	$(BIN)/pytest -n 2 --dist loadgroup -q tests/test_submissions.py
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder -q tests/test_submissions.py
 
 # Regenerate every learner release in exercises/ from its nbgrader source in solutions/.
 exercises: $(BIN)/.installed

@@ -41,15 +41,30 @@ def book_html() -> Path:
     return html
 
 
+def minutes(item: pytest.Item) -> float:
+    """What a test's ``slow`` mark says it takes, in minutes (0 without one)."""
+    mark = item.get_closest_marker("slow")
+    return float(mark.args[0]) if mark else 0.0
+
+
 @pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(config, items):
-    """Keep each ``xdist_group`` on one worker, as ``--dist loadgroup`` promises.
+    """The slowest tests first, then each ``xdist_group`` kept on one worker.
+
+    pytest-xdist hands out work in collection order (``make test`` turns off its reordering by
+    group size), so the groups that take many minutes start first and the short tests fill in
+    at the end; in file order, the class and the subset batches came last, and one worker
+    finished its share up to a quarter of an hour before the other. The sort is stable: tests of
+    equal weight keep their order, as do the tests of a module among themselves.
+
+    Keep each ``xdist_group`` on one worker, as ``--dist loadgroup`` promises.
 
     pytest-xdist 3.8 marks a test's group by rewriting ``item._nodeid``, which pytest 9 no longer
     reads (a node's id is ``item._id``), so every group was split over both workers: the class
     and the pip resolutions were each built twice per run. This writes the same suffix where
     pytest 9 reads it; the scheduler then sends a group's tests to one worker.
     """
+    items.sort(key=lambda item: -minutes(item))
     if not getattr(config.option, "loadgroup", False) or NodeId is None:
         return
     for item in items:

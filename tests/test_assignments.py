@@ -61,7 +61,8 @@ def graded(request, tmp_path_factory) -> dict:
 
 def per_assignment(assignments: list[str]) -> list:
     # One xdist worker per assignment, so its module-scoped grading runs once.
-    return [pytest.param(a, marks=pytest.mark.xdist_group(a)) for a in assignments]
+    return [pytest.param(a, marks=[pytest.mark.xdist_group(a), pytest.mark.slow(3)])
+            for a in assignments]
 
 
 @pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)

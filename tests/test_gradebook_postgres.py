@@ -47,7 +47,8 @@ HALVES = [["ana", "chloe", "eva"], ["ben", "dev", "femi"]]
 # Each partition excludes the other's half; both together stay well inside this bound.
 AUTOGRADE_SECONDS = 600
 
-pytestmark = pytest.mark.xdist_group("gradebook_postgres")  # one module fixture, one worker
+# One module fixture, one worker.
+pytestmark = [pytest.mark.xdist_group("gradebook_postgres"), pytest.mark.slow(5)]
 
 
 def server_bin() -> Path:

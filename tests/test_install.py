@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 LOCK = ROOT / "requirements.lock"
 
 # Every one xdist worker: the resolutions are made once, for all the tests below.
-pytestmark = pytest.mark.xdist_group("install")
+pytestmark = [pytest.mark.xdist_group("install"), pytest.mark.slow(6)]
 
 # glibc 2.28 and later (Debian 10, Ubuntu 20.04, RHEL 8): pip takes a --platform tag literally,
 # so each older manylinux tag such a system also accepts is named, with the legacy aliases.

@@ -74,7 +74,7 @@ SCORE = re.compile(r"Score: ([\d.]+) / ([\d.]+)")
 # Generous bounds for one step on a busy two-core machine; the whole test takes minutes.
 STEP_MS = 240_000
 
-pytestmark = pytest.mark.xdist_group("jupyterhub")
+pytestmark = [pytest.mark.xdist_group("jupyterhub"), pytest.mark.slow(8)]
 
 
 def run(*command: str) -> None:

@@ -86,6 +86,7 @@ def start_lab(bin_dir: Path, home: Path, token: str) -> tuple[subprocess.Popen, 
                 f"(exit {lab.poll()}):\n{(home / 'lab.log').read_text()[-3000:]}")
 
 
+@pytest.mark.slow(3)
 def test_the_documented_install_serves_jupyterlab_and_runs_the_self_check(learner_bin,
                                                                          tmp_path):
     token = secrets.token_hex(16)

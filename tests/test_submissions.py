@@ -382,6 +382,7 @@ def expected_class_score(klass: dict, sid: str) -> float:
     return CASES[name].expected(a)
 
 
+@pytest.mark.slow(20)
 @pytest.mark.xdist_group("class_round_trip")
 class TestClassRoundTrip:
     """The class through nbgrader's exchange. The tests of the class share one
@@ -549,6 +550,7 @@ class TestOtherAssignments:
     """Every other assignment: the representative subset in one nbgrader batch (a unit of its
     own for pytest-xdist, beside the self-checks and the class)."""
 
+    @pytest.mark.slow(3)
     @pytest.mark.parametrize("assignment", [a for a in ASSIGNMENTS if a != CLASS])
     def test_subset_batch(self, assignment, tmp_path):
         a = Assignment(assignment)
