@@ -33,7 +33,7 @@ lint: $(BIN)/.installed
 # Every check: lint, the executed book, then pytest (units, autograder round trip, browser).
 # pytest's exit 5 means it collected no test at all, which here always means something broke.
 test: $(BIN)/.installed lint book
-	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder -q --durations=15; rc=$$?; \
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder -q --durations=25; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the test suite is missing"; fi; \
 	exit $$rc
 
