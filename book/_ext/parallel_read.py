@@ -10,7 +10,9 @@ the main one, which is what parallel reading needs; this declares it for them.
 
 The reading processes share one jupyter-cache, an SQLite file each creates with its tables on
 first use if it does not exist: two at once on a cold build both create the tables, and the
-second fails ("table settings already exists"). So the main process creates it first.
+second fails ("table settings already exists"). So the main process creates it first. Two pages
+whose code is the same would still race, for one cache record (jupyter-cache keys a notebook by
+its code cells: "Notebook file does not exist for cache record"); no two chapters share theirs.
 """
 
 from __future__ import annotations
