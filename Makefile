@@ -38,7 +38,7 @@ test: $(BIN)/.installed lint book
 	exit $$rc
 
 # Grading that holds (tests/test_submissions.py, part of `make test`) alone: every bad submission
-# of the corpus through `rlcourse check` and nbgrader, and a 34-student class through the exchange.
+# of the corpus through `rlcourse check` and nbgrader, and a class (a student per case) through the exchange.
 test-grading: $(BIN)/.installed
 	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder -q tests/test_submissions.py
 

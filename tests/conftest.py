@@ -57,12 +57,11 @@ def pytest_collection_modifyitems(config, items):
     finished its share up to a quarter of an hour before the other. The sort is stable: tests of
     equal weight keep their order, as do the tests of a module among themselves.
 
-    Keep each ``xdist_group`` on one worker, as ``--dist loadgroup`` promises.
-
-    pytest-xdist 3.8 marks a test's group by rewriting ``item._nodeid``, which pytest 9 no longer
-    reads (a node's id is ``item._id``), so every group was split over both workers: the class
-    and the pip resolutions were each built twice per run. This writes the same suffix where
-    pytest 9 reads it; the scheduler then sends a group's tests to one worker.
+    A group stays on one worker, as ``--dist loadgroup`` promises, only with the rest of this
+    hook: pytest-xdist 3.8 marks a test's group by rewriting ``item._nodeid``, which pytest 9 no
+    longer reads (a node's id is ``item._id``), so every group was split over both workers: the
+    class and the pip resolutions were each built twice per run. This writes the same suffix
+    where pytest 9 reads it; the scheduler then sends a group's tests to one worker.
     """
     items.sort(key=lambda item: -minutes(item))
     if not getattr(config.option, "loadgroup", False) or NodeId is None:

@@ -288,8 +288,8 @@ def test_the_build_reads_pages_in_parallel(tmp_path):
     extensions: it builds, and the pages' kernels were started by two processes (Sphinx's
     parallel read; a serial build starts every kernel from one). Run cold, so the reading
     processes meet no cache: they would both create its database (book/_ext/parallel_read.py).
-    Each page's code differs (it prints the page's number): jupyter-cache keys a notebook by its
-    code, and pages with the same code would race for one cache record, as no two chapters do."""
+    Each page's code differs (it prints the page's number): pages with the same code would race
+    for one cache record (parallel_read.py says why)."""
     book = tmp_path / "book"
     for folder in ("_ext", "_static"):
         shutil.copytree(BOOK / folder, book / folder)
