@@ -8,8 +8,11 @@ execution time, and autograding each assignment (optionally also ``.ci/run`` on 
 Nothing in the checkout is touched: the book is built in a temporary copy of ``book/`` (the rest
 of the repository linked beside it, so relative links still resolve) with no cache, once cold and
 once more with nothing changed (warm), by ``book/build.py`` as ``make book`` runs it. A chapter's
-cold execution time is the one jupyter-cache recorded during the cold build, which executes one
-chapter per core at a time: on two cores each chapter shares the machine with another. Each
+cold execution time is measured twice: as jupyter-cache recorded it during the cold build, which
+executes one chapter per core at a time (on two cores each chapter shares the machine with
+another, and a chapter with worker processes of its own competes with its neighbour), and alone,
+as a learner runs it: one chapter after another, each in a fresh kernel with the machine to
+itself (nbclient, kernel start included). The budgets apply to the latter. Each
 assignment is autograded in a temporary nbgrader course: its source is released, the solution
 notebook submitted, and ``nbgrader autograde`` timed as a whole (process and kernel start
 included), as an instructor runs it.
@@ -33,7 +36,7 @@ ROOT = report.ROOT
 BIN = Path(sys.executable).parent
 # The course's time budgets, in seconds.
 TARGETS = {"cold_build_s": 8 * 60, "warm_build_s": 30, "autograde_s": 30, "ci_s": 25 * 60,
-           # each chapter's cold execution (chapters 1 and 4: 60 s; the others 90 s)
+           # each chapter's cold execution alone (chapters 1 and 4: 60 s; the others 90 s)
            "chapter_s": {"01_q_learning": 60, "04_ppo": 60}, "other_chapter_s": 90}
 # The same command as `make book`.
 BOOK_BUILD = [sys.executable, "book/build.py"]
@@ -90,6 +93,32 @@ def chapter_times(book: Path) -> list[dict[str, Any]]:
     return sorted(times, key=lambda t: t["notebook"])
 
 
+def chapter_alone_times(book: Path, timeout: float,
+                        errors: list[str]) -> list[dict[str, Any]]:
+    """Each chapter of ``book`` executed by itself, one after another, as a learner runs it: a
+    fresh kernel per chapter (its start included), the chapter's folder as working directory."""
+    import jupytext
+    import nbclient
+
+    times = []
+    for page in sorted(book.glob("*.md")):
+        notebook = jupytext.read(page)
+        if "kernelspec" not in notebook.metadata:  # a text page: nothing to execute
+            continue
+        client = nbclient.NotebookClient(notebook, timeout=timeout,
+                                         resources={"metadata": {"path": str(book)}})
+        start = time.perf_counter()
+        try:
+            client.execute(env=quiet_env())  # the kernel's environment, as the build's
+        except Exception as error:  # noqa: BLE001 - reported, and the other chapters still run
+            errors.append(f"chapter {page.stem} failed when executed alone: {error}")
+            continue
+        seconds = time.perf_counter() - start
+        print(f"  chapter {page.stem}, alone: {seconds:.1f} s", flush=True)
+        times.append({"notebook": page.stem, "seconds": seconds})
+    return times
+
+
 def measure_book(workdir: Path, timeout: float, errors: list[str]) -> dict[str, Any]:
     tree = book_copy(workdir)
     cold_s, cold_ok, cold_log = timed(BOOK_BUILD, tree, timeout)
@@ -102,9 +131,10 @@ def measure_book(workdir: Path, timeout: float, errors: list[str]) -> dict[str, 
         errors.append(f"the warm rebuild failed:\n{warm_log}")
     chapters = chapter_times(tree / "book")
     for ch in chapters:
-        print(f"  chapter {ch['notebook']}: {ch['seconds']:.1f} s", flush=True)
+        print(f"  chapter {ch['notebook']}, in the build: {ch['seconds']:.1f} s", flush=True)
+    alone = chapter_alone_times(tree / "book", timeout, errors)
     return {"cold_s": cold_s, "cold_ok": cold_ok, "warm_s": warm_s, "warm_ok": warm_ok,
-            "chapters": chapters}
+            "chapters": chapters, "chapters_alone": alone}
 
 
 # ---- the grader ---------------------------------------------------------------------------------

@@ -310,10 +310,13 @@ def course_markdown(results: dict[str, Any]) -> str:
         row("whole book, warm rebuild (nothing changed)", book["warm_s"], book["warm_ok"],
             results["targets"]["warm_build_s"])
         targets = results["targets"]
-        for ch in book["chapters"]:
+        in_build = {ch["notebook"]: ch["seconds"] for ch in book["chapters"]}
+        for ch in book.get("chapters_alone", []):
             target = targets.get("chapter_s", {}).get(ch["notebook"],
                                                       targets.get("other_chapter_s"))
-            row(f"chapter `{ch['notebook']}`, cold execution", ch["seconds"], True, target)
+            shared = in_build.get(ch["notebook"])
+            row(f"chapter `{ch['notebook']}`, cold execution alone", ch["seconds"], True, target,
+                "" if shared is None else f" (in the build, beside another: {shared:,.1f} s)")
     for a in results.get("autograde", []):
         score = f", {a['score']:g}/{a['max_score']:g} points" if a.get("max_score") else ""
         if a.get("manual_points"):
@@ -324,6 +327,12 @@ def course_markdown(results: dict[str, Any]) -> str:
         row("`.ci/run` on a fresh clone (fresh venv, then `make test`)", results["ci"]["seconds"],
             results["ci"]["ok"], results["targets"]["ci_s"])
     text = markdown_table(["what", "measured", "target", "verdict"], rows)
+    if book and book.get("chapters_alone"):
+        text += ("\n\n*Alone*: the chapter executed by itself in a fresh kernel (its start "
+                 "included), one chapter after another, as a learner runs it; the budgets apply "
+                 "to this. *In the build*: the time jupyter-cache recorded while the build "
+                 "executed two chapters at once, one per core; a chapter that trains in two "
+                 "worker processes of its own then shares both cores with its neighbour.")
     if results.get("errors"):
         text += "\n\nFailures:\n\n" + "\n".join(map(_failure_item, results["errors"]))
     return text

@@ -195,8 +195,11 @@ def course_results():
                                           "chapter_s": {"01_q_learning": 60},
                                           "other_chapter_s": 90},
             "book": {"cold_s": 400.0, "cold_ok": True, "warm_s": 35.0, "warm_ok": True,
-                     "chapters": [{"notebook": "01_q_learning", "seconds": 42.0},
-                                  {"notebook": "05_sac", "seconds": 95.0}]},
+                     # in the parallel build, and alone: the verdict is on the latter
+                     "chapters": [{"notebook": "01_q_learning", "seconds": 70.0},
+                                  {"notebook": "05_sac", "seconds": 120.0}],
+                     "chapters_alone": [{"notebook": "01_q_learning", "seconds": 42.0},
+                                        {"notebook": "05_sac", "seconds": 95.0}]},
             "autograde": [{"assignment": "ppo", "seconds": 25.0, "ok": True, "score": 10,
                            "max_score": 10},
                           {"assignment": "big_picture", "seconds": 12.0, "ok": True,
@@ -206,14 +209,16 @@ def course_results():
 
 def test_course_markdown_verdicts():
     text = report.course_markdown(course_results())
-    rows = {line.split("|")[1].strip(): line for line in text.splitlines()[2:]}
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines()[2:]
+            if line.startswith("|")}
+    assert "the budgets apply to this" in text
     assert "**met**" in rows["whole book, cold build (no cache, every chapter executed)"]
     assert "not met" in rows["whole book, warm rebuild (nothing changed)"]
-    assert "42.0 s" in rows["chapter `01_q_learning`, cold execution"]
-    assert "≤ 60 s" in rows["chapter `01_q_learning`, cold execution"]
-    assert "**met**" in rows["chapter `01_q_learning`, cold execution"]
-    assert "≤ 90 s" in rows["chapter `05_sac`, cold execution"]
-    assert "not met" in rows["chapter `05_sac`, cold execution"]
+    chapter_1, chapter_5 = (rows[f"chapter `{name}`, cold execution alone"]
+                            for name in ("01_q_learning", "05_sac"))
+    assert "42.0 s (in the build, beside another: 70.0 s)" in chapter_1
+    assert "≤ 60 s" in chapter_1 and "**met**" in chapter_1
+    assert "≤ 90 s" in chapter_5 and "not met" in chapter_5
     assert "10/10 points" in rows["autograde `ppo` (solution, kernel start included)"]
     assert "12/12 points (+ 15 graded by hand)" in rows[
         "autograde `big_picture` (solution, kernel start included)"]
