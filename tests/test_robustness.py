@@ -99,3 +99,23 @@ def test_committed_appendix_is_generated_from_the_committed_results():
                 if any(c["passed"] < c["runs"] for c in r["settings"].values())]
     assert not unpassed, f"the latest sweep has claims that did not hold on every run: {unpassed}"
     assert not results["crashed"]
+
+
+def test_every_chapter_and_every_training_check_has_been_swept():
+    # A chapter or a training check added without a sweep would be missing from the appendix,
+    # and nothing else would say so.
+    import nbformat
+
+    results = json.loads((rb.ROOT / "benchmarks" / "results" / "robustness.json").read_text(
+        encoding="utf-8"))
+    main_runs = {r["key"]: r["settings"].get(rb.MAIN_SETTING, {}).get("runs", 0)
+                 for r in results["rows"]}
+    swept_chapters = {r["key"].split(" ")[0] for r in results["rows"] if r["kind"] == "chapter"}
+    chapters = {p.stem for p in rb.BOOK.glob("0*.md")}
+    assert chapters <= swept_chapters, f"never swept: {sorted(chapters - swept_chapters)}"
+    checks = [f"{path.stem} {cell.metadata['nbgrader']['grade_id']}:check"
+              for path in sorted(rb.SOLUTIONS.glob("*/*.ipynb"))
+              for cell in nbformat.read(path, as_version=4).cells if rb.is_training_check(cell)]
+    assert checks, "no training check found in solutions/"
+    unswept = [c for c in checks if main_runs.get(c, 0) < results["seeds"]["checks"]]
+    assert not unswept, f"training checks without a full sweep in robustness.json: {unswept}"
