@@ -101,11 +101,8 @@ def chapter_alone_times(book: Path, timeout: float,
     import nbclient
 
     times = []
-    for page in sorted(book.glob("*.md")):
-        notebook = jupytext.read(page)
-        if "kernelspec" not in notebook.metadata:  # a text page: nothing to execute
-            continue
-        client = nbclient.NotebookClient(notebook, timeout=timeout,
+    for page in sorted(book.glob("0*.md")):  # the chapters, as the robustness sweep takes them
+        client = nbclient.NotebookClient(jupytext.read(page), timeout=timeout,
                                          resources={"metadata": {"path": str(book)}})
         start = time.perf_counter()
         try:
