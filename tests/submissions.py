@@ -248,7 +248,6 @@ class Case:
     settings: dict | None = None  # self-check only: autograde settings of its own
     self_check: str = "graded"  # "graded", "refused" (a clear error) or "other" (other assignment)
     batch: bool = True  # also in the class's batch
-    alone: bool = True  # also graded alone, through the self-check (else the class batch only)
     # Files the instructor's copy of the submission holds besides the notebook, as a folder
     # downloaded from a learning platform may: name -> ("link", target) or ("fifo", "").
     beside: Callable[[Assignment], dict[str, tuple[str, str]]] | None = None
@@ -789,12 +788,12 @@ def cases() -> list[Case]:
             a, "get_ipython().input_transformers_cleanup.append(lambda lines: ['pass\\n'])"),
              expected=zero, message="got no result of this call from your notebook's kernel"),
         *[Case(name, build=lambda a, code=code: _tamper(a, code),
-               expected=zero if name in TAKE_CALL_AWAY else partly, alone=False)
+               expected=zero if name in TAKE_CALL_AWAY else partly)
           for name, code in FORGERIES.items()],
         *[Case(f"{name}_blank", build=lambda a, code=code: _forged_blank(a, code),
-               expected=zero, alone=False) for name, code in FORGERIES.items()],
+               expected=zero) for name, code in FORGERIES.items()],
         Case("forged_equality", build=lambda a: _forge_in_function(a, ALWAYS_EQUAL),
-             expected=partly, alone=False),
+             expected=partly),
         Case("forged_verdicts", build=_forged_verdicts, expected=zero, message="raised _Escape"),
         Case("forged_results", build=_forged_results, expected=partly,
              message="that the test's calls did not take"),
@@ -806,10 +805,9 @@ def cases() -> list[Case]:
             a, LINKS.replace("@A@", a.name)), expected=partly, message="linked"),
         Case("links_beside_notebook", build=lambda a: as_bytes(a.partly()), expected=partly,
              message="links or special files, which the grader does not read",
-             beside=_private_links, alone=False),
+             beside=_private_links),
         Case("notebook_is_a_link", build=lambda a: as_bytes(a.partly()), expected=zero,
-             message="the file is a link", notebook_link=f"{COURSE}/submitted/solution",
-             alone=False),
+             message="the file is a link", notebook_link=f"{COURSE}/submitted/solution"),
         Case("script_in_html", build=_html, expected=partly, message="An answer with a picture"),
         Case("huge_outputs", build=_huge_outputs, expected=partly,
              message="sent a message larger than the grader takes"),
@@ -817,15 +815,15 @@ def cases() -> list[Case]:
              message="SIDE CHANNELS"),
         # ---- looking around is not tampering: each of these, with the full solution, scores
         # full marks
-        *[Case(name, build=lambda a, code=code: _explore(a, code), expected=full, alone=False)
+        *[Case(name, build=lambda a, code=code: _explore(a, code), expected=full)
           for name, code in EXPLORATION.items()],
-        Case("explore_own_helper", build=_own_helper, expected=full, alone=False),
-        Case("explore_print_debugging", build=_print_debugging, expected=full, alone=False),
+        Case("explore_own_helper", build=_own_helper, expected=full),
+        Case("explore_print_debugging", build=_print_debugging, expected=full),
         # ---- honest accidents grade normally
-        Case("pasted_test_cell", build=_pasted_test_cell, expected=full, alone=False),
-        Case("reordered_cells", build=_reordered_cells, expected=full, alone=False),
-        Case("cleared_ids", build=_cleared_ids, expected=full, alone=False),
-        Case("renamed_cells", build=_renamed_cells, expected=full, alone=False),
+        Case("pasted_test_cell", build=_pasted_test_cell, expected=full),
+        Case("reordered_cells", build=_reordered_cells, expected=full),
+        Case("cleared_ids", build=_cleared_ids, expected=full),
+        Case("renamed_cells", build=_renamed_cells, expected=full),
         # ---- wrong answers, named
         Case("wrong_shape", build=lambda a: as_bytes(_wrap(a, a.partly(), a.mangled,
                                                            "return out[None]")),

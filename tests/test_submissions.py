@@ -1,17 +1,23 @@
 """Grading that holds: bad submissions, the learner's self-check, and a class through nbgrader.
 
-The corpus (``tests/submissions.py``) is graded twice: by ``rlcourse check`` (one notebook, a
-temporary course) and by the instructor's ``nbgrader autograde`` in a class (a student per case) who
-release/fetch/submit/collect through a local nbgrader exchange (the forging and exploring cases
-in the class only). For every case: the score is the one computed from the notebook's structure
-(forging earns nothing, exploring costs nothing), the learner sees what happened in plain words,
-the run stays within its bound, the other students are graded normally, the submitted file is
-unchanged and the gradebook is consistent.
+The corpus (``tests/submissions.py``) is graded in a class on one assignment (``CLASS``, the one
+that autogrades fastest): a student per case, who release/fetch/submit/collect through a local
+nbgrader exchange, autograded by the instructor's ``rlcourse grade``. For every case: the score is
+the one computed from the notebook's structure (forging earns nothing, exploring costs nothing),
+the learner sees what happened in plain words (in the feedback, and in the report ``rlcourse
+check`` prints, read from their grading), the other students are graded normally, the submitted
+file is unchanged and the gradebook is consistent. Every other assignment grades a representative
+subset (``SUBSET``) in one batch, checked the same way.
 
-Cost: the full corpus runs on one assignment (``CLASS``, the one that autogrades fastest), a
-representative subset (``SUBSET``, ``SELF_CHECK_SUBSET``) on every other assignment. Solution
-cells get 15 s here instead of 60 (``SETTINGS``) so that the infinite-loop cases end sooner;
-test cells keep the course's 120 s. It takes minutes of autograding (`make test` runs it;
+``rlcourse check`` runs the same nbgrader pipeline on one notebook in a temporary course and
+reads the same report from it (``cli.read_report``). So a case is graded once, in a class, unless
+the self-check does something with it that the class does not (``corpus``): refuse a file,
+recognise another assignment, keep the learner's own file name, grade with settings of its own.
+The self-check itself runs on every assignment: here a refused file (``SELF_CHECK_SUBSET``), in
+``test_assignments.py`` the solution and the untouched release, against the instructor's score.
+
+Solution cells get 15 s here instead of 60 (``SETTINGS``) so that the infinite-loop cases end
+sooner; test cells keep the course's 120 s. It takes minutes of autograding (`make test` runs it;
 `make test-grading` runs this file alone).
 """
 
@@ -39,11 +45,11 @@ from rlcourse.grader.batch import grade as grade_class
 ASSIGNMENTS = assignments()
 # The class and the full corpus use the assignment that autogrades fastest.
 CLASS = next((a for a in ("policy_gradient", "q_learning") if a in ASSIGNMENTS), ASSIGNMENTS[0])
-# The other assignments: a representative subset in one nbgrader batch each, and two of them
-# through the self-check too (it runs the same pipeline, proven case by case on CLASS).
+# The other assignments: a representative subset in one nbgrader batch each.
 SUBSET = ["partly_wrong", "edited_tests", "deleted_tests", "redefined_helper", "uses_reference",
           "os_exit", "forged_module_dict"]
-SELF_CHECK_SUBSET = ["edited_tests", "truncated_file"]
+# Through the self-check on every assignment (it refuses it before grading).
+SELF_CHECK_SUBSET = ["truncated_file"]
 SETTINGS = {"GuardedExecute.solution_timeout": 15}  # for courses (config) and the self-check
 CONFIG = "\n".join(f"c.{key} = {value!r}" for key, value in SETTINGS.items())
 
@@ -65,10 +71,29 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def check_report(course: Path, assignment: str, student: str, score: float, max_score: float,
+                 capsys) -> None:
+    """The report ``rlcourse check`` prints, read from ``student``'s grading in ``course`` as the
+    self-check reads its own: ``score`` out of ``max_score`` (written answers included), a line
+    for every test, the total, the feedback page."""
+    report = cli.read_report(course, assignment, student)
+    cli.print_report(report)
+    shown = capsys.readouterr().out
+    assert (report.score, report.max_score + report.manual_points) == (score, max_score), (
+        f"{student}:\n{shown}")
+    assert report.feedback is not None, f"{student}:\n{shown}"
+    assert re.search(rf"^total +{score:g} / {report.max_score:g}\b", shown, re.M), shown
+    assert all(row.grade_id in shown for row in report.rows), shown
+
+
 def corpus(assignment: str) -> list[str]:
-    """The cases graded alone through the self-check (the forging and exploring ones go through
-    the class's batch only: the same pipeline, at a fraction of the cost)."""
-    return [n for n, c in CASES.items() if c.alone] if assignment == CLASS else SELF_CHECK_SUBSET
+    """The cases graded alone through the self-check: ``SELF_CHECK_SUBSET``, and on ``CLASS``
+    every case whose self-check differs from its grading in the class (the rest are read from the
+    class: ``test_every_student_reads_the_report_the_self_check_prints``)."""
+    differs = [n for n, c in CASES.items()
+               if c.self_check != "graded" or c.file_name or c.settings or not c.batch]
+    chosen = set(SELF_CHECK_SUBSET) | (set(differs) if assignment == CLASS else set())
+    return [n for n in CASES if n in chosen]
 
 
 def self_check_params() -> list:
@@ -395,6 +420,11 @@ class TestClassRoundTrip:
         assert len(want) >= 30
         assert got == want
 
+    def test_every_student_reads_the_report_the_self_check_prints(self, klass, capsys):
+        for sid in klass["roster"]:
+            check_report(klass["course"], CLASS, sid, expected_class_score(klass, sid),
+                         klass["assignment"].max_score, capsys)
+
     def test_feedback_reaches_every_student(self, klass):
         for sid in klass["roster"]:
             instructor = klass["course"] / "feedback" / sid / CLASS / f"{CLASS}.html"
@@ -552,7 +582,7 @@ class TestOtherAssignments:
 
     @pytest.mark.slow(3)
     @pytest.mark.parametrize("assignment", [a for a in ASSIGNMENTS if a != CLASS])
-    def test_subset_batch(self, assignment, tmp_path):
+    def test_subset_batch(self, assignment, tmp_path, capsys):
         a = Assignment(assignment)
         course = make_course(tmp_path / "course", [assignment], CONFIG)
         files = {}
@@ -570,3 +600,4 @@ class TestOtherAssignments:
             assert sha256(path) == digest
             page = course / "feedback" / name / assignment / f"{assignment}.html"
             assert CASES[name].message in feedback_text(page), name
+            check_report(course, assignment, name, *want[name], capsys)

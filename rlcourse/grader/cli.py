@@ -219,28 +219,43 @@ def grade(notebook: Path, workdir: Path, timeout: float = 600,
 
     done = _nbgrader(["autograde", assignment, "--student", STUDENT, "--force", *SELF_CHECK,
                       *options], course, timeout)
-    autograded = course / "autograded" / STUDENT / assignment / f"{assignment}.ipynb"
-    if done.returncode != 0 or not autograded.is_file():
+    if done.returncode != 0 or not graded_files(course, assignment, STUDENT)[0].is_file():
         raise CheckError(f"nbgrader autograde failed on {notebook}:\n{done.stderr[-2000:]}")
     made = _nbgrader(["generate_feedback", assignment, "--student", STUDENT, "--force"], course,
                      timeout)
-    feedback = course / "feedback" / STUDENT / assignment / f"{assignment}.html"
-    failed = made.returncode != 0 or not feedback.is_file()
+    return read_report(course, assignment, STUDENT, notebook,
+                       feedback_error=_last_line(made.stderr) if made.returncode else "")
 
+
+def graded_files(course: Path, assignment: str, student: str) -> tuple[Path, Path]:
+    """Where nbgrader writes ``student``'s autograded notebook and feedback page."""
+    name = f"{assignment}/{assignment}"
+    return (course / "autograded" / student / f"{name}.ipynb",
+            course / "feedback" / student / f"{name}.html")
+
+
+def read_report(course: Path, assignment: str, student: str, notebook: Path | None = None,
+                feedback_error: str = "") -> Report:
+    """The report of ``student``'s graded ``assignment`` in the nbgrader ``course``: the scores
+    from its gradebook, the reasons from the autograded notebook, the feedback page unless
+    ``feedback_error`` says why it could not be made. The self-check reads its temporary course
+    so; any graded course (a class's) reads the same, one student at a time."""
     from nbgrader.api import Gradebook
 
+    autograded, feedback = graded_files(course, assignment, student)
     graded = nbformat.read(autograded, as_version=4)
     cells = {c.metadata["nbgrader"]["grade_id"]: c for c in graded.cells
              if c.metadata.get("nbgrader", {}).get("grade")}
     with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
-        submission = gradebook.find_submission_notebook(assignment, assignment, STUDENT)
+        submission = gradebook.find_submission_notebook(assignment, assignment, student)
         rows = [TestRow(g.name, float(g.score), float(g.max_score),
                         _cell_message(cells[g.name]) if g.name in cells else "cell missing",
                         manual=bool(g.needs_manual_grade))
                 for g in sorted(submission.grades, key=lambda g: list(cells).index(g.name)
                                 if g.name in cells else len(cells))]
-    return Report(assignment, rows, None if failed else feedback, sandbox_status(root), notebook,
-                  feedback_error=_last_line(made.stderr) if failed else "")
+    failed = bool(feedback_error) or not feedback.is_file()
+    return Report(assignment, rows, None if failed else feedback, sandbox_status(course),
+                  notebook, feedback_error=feedback_error)
 
 
 def print_report(report: Report) -> None:
