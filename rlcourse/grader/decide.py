@@ -146,6 +146,7 @@ class Decide(NbGraderPreprocessor):
                 kernel_manager_class=LimitedKernelManager, allow_errors=True,
                 iopub_timeout=IOPUB_SECONDS, raise_on_iopub_timeout=True,
                 on_cell_executed=executed, resources={"metadata": {"path": folder}},
+                shutdown_kernel="immediate",  # as the learner's kernel (GuardedExecute)
                 config=self.config, log=self.log)
             km = client.create_kernel_manager()
             km.files = [str(f) for f in source_files(self.config, assignment)]

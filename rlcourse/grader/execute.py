@@ -115,6 +115,10 @@ class GuardedExecute(Execute):
         kwargs.setdefault("kernel_manager_class", LimitedKernelManager)
         super().__init__(*args, **kwargs)
         self.store_widget_state = False  # a learner's widgets are not graded, nor kept
+        # Nothing of the kernel is needed once its last cell is done: ending it at once saves
+        # a second or more of ipykernel's graceful shutdown per notebook, and gives the
+        # learner's code no moment of its own at exit.
+        self.shutdown_kernel = "immediate"
         # A message over the size limit is dropped with its connection, and every later one
         # with it (the cell's "idle" first): the cell ends all the same, and the kernel is
         # stopped with the reason, instead of being taken for hung. A cell that hands over
