@@ -16,6 +16,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import nbformat
@@ -557,7 +558,17 @@ def test_the_self_check_says_when_the_feedback_could_not_be_made(capsys):
     shown = capsys.readouterr().out
     assert ("feedback: not generated (nbgrader generate_feedback failed: RuntimeError: disk "
             "full)") in shown
-    assert "feedback (a copy" not in shown
+    assert "feedback (a temporary copy" not in shown
+
+
+def test_a_refused_notebook_leaves_no_temporary_course_behind(tmp_path, monkeypatch, capsys):
+    # A graded one leaves its feedback page alone: tests/test_learner_setup.py.
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    notebook = tmp_path / "nb.ipynb"
+    notebook.write_bytes(b'{"cells": [')
+    assert cli.main(["check", str(notebook)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    assert sorted(tmp_path.iterdir()) == [notebook]
 
 
 # ---- the submission's file, its cells, what is rendered ------------------------------------

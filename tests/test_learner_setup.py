@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import subprocess
 import sys
 import time
@@ -121,3 +122,8 @@ def test_the_documented_install_serves_jupyterlab_and_runs_the_self_check(learne
     total = next((line.split() for line in lines if line.startswith("total")), None)
     assert total is not None and total[1:3] == ["0", "/"] and float(total[3]) > 0, (
         f"step '{step}': no total of 0 points in its report:\n{done.stdout}")
+    # The check's temporary course is gone; its feedback page, the one file left, is named.
+    feedback = Path(lines[-1].rsplit(": ", 1)[-1])
+    assert feedback.is_file() and list(feedback.parent.iterdir()) == [feedback], (
+        f"step '{step}': left more than its feedback page:\n{done.stdout}")
+    shutil.rmtree(feedback.parent)

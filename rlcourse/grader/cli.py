@@ -3,24 +3,27 @@
 
 The learner's file is only read. A temporary nbgrader course directory gets the instructor's
 source (``solutions/<assignment>/``, hidden tests included) and a copy of the notebook as the
-submission of a student ``self``; then the real ``nbgrader generate_assignment``, ``autograde``
-and ``generate_feedback`` run there. The score comes from that course's gradebook, so it is the
-instructor's score by construction. The generated assignment is kept in ``~/.cache/rlcourse/``
-for the next check, under a digest of the source, the config and nbgrader's version. The report
-says which protections of the grading sandbox this machine provides (none on Windows).
+submission of a student ``self``; then the real ``nbgrader generate_assignment`` runs there,
+and nbgrader's ``autograde`` and ``generate_feedback`` (in one process, through nbgrader's Python
+API, as Formgrader runs them). The score comes from that course's gradebook, so it is the
+instructor's score by construction. Afterwards the temporary course is deleted, all but the
+feedback page. The generated assignment is kept in ``~/.cache/rlcourse/`` for the next check,
+under a digest of the source, the config and nbgrader's version. The report says which
+protections of the grading sandbox this machine provides (none on Windows).
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import nbformat
@@ -124,16 +127,16 @@ def find_assignment(nb: nbformat.NotebookNode, path: Path, root: Path) -> str:
     return best
 
 
-def _nbgrader(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+def _run(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+    """This Python with ``args`` (nbgrader's steps) in ``cwd``, bounded by ``timeout``."""
     # nbgrader runs `alembic` from PATH: the one installed beside this Python.
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
     env = dict(os.environ, RLCOURSE_PROGRESS="0", PATH=path)
-    command = [sys.executable, "-m", "nbgrader", *args]
     try:
-        return subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True,
-                              timeout=timeout)
+        return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True,
+                              text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
-        raise CheckError(f"nbgrader {args[0]} did not finish within {timeout:g} s") from None
+        raise CheckError(f"grading did not finish within {timeout:g} s") from None
 
 
 def _last_line(text: str) -> str:
@@ -186,7 +189,8 @@ def prepared_course(root: Path, assignment: str, timeout: float = 600) -> Path:
     try:
         shutil.copytree(root / "solutions" / assignment, building / "solutions" / assignment)
         shutil.copy(root / "nbgrader_config.py", building / "nbgrader_config.py")
-        done = _nbgrader(["generate_assignment", assignment, "--force"], building, timeout)
+        done = _run(["-m", "nbgrader", "generate_assignment", assignment, "--force"], building,
+                    timeout)
         if done.returncode != 0:
             raise CheckError(f"could not prepare the assignment {assignment}:\n"
                              f"{done.stderr[-2000:]}")
@@ -217,14 +221,45 @@ def grade(notebook: Path, workdir: Path, timeout: float = 600,
     submitted.mkdir(parents=True)
     shutil.copy(notebook, submitted / f"{assignment}.ipynb")
 
-    done = _nbgrader(["autograde", assignment, "--student", STUDENT, "--force", *SELF_CHECK,
-                      *options], course, timeout)
-    if done.returncode != 0 or not graded_files(course, assignment, STUDENT)[0].is_file():
+    done = _run(["-c", STEPS, assignment, *SELF_CHECK, *options], course, timeout)
+    if done.returncode not in (0, FEEDBACK_FAILED) or not graded_files(
+            course, assignment, STUDENT)[0].is_file():
         raise CheckError(f"nbgrader autograde failed on {notebook}:\n{done.stderr[-2000:]}")
-    made = _nbgrader(["generate_feedback", assignment, "--student", STUDENT, "--force"], course,
-                     timeout)
-    return read_report(course, assignment, STUDENT, notebook,
-                       feedback_error=_last_line(made.stderr) if made.returncode else "")
+    return read_report(course, assignment, STUDENT, notebook, feedback_error=_last_line(
+        done.stderr) if done.returncode == FEEDBACK_FAILED else "")
+
+
+# The self-check's two nbgrader steps in one process, through nbgrader's Python API (as
+# Formgrader runs them): nbgrader's start (its imports, the config, the gradebook) costs one to
+# two seconds, which a learner would otherwise wait for twice.
+STEPS = "import sys; from rlcourse.grader.cli import autograde_and_feedback as run; " \
+        "sys.exit(run(sys.argv[1], sys.argv[2:]))"
+FEEDBACK_FAILED = 3  # the exit of STEPS when autograde succeeded and generate_feedback did not
+
+
+def autograde_and_feedback(assignment: str, options: Sequence[str]) -> int:
+    """In the course directory that is the working folder: ``nbgrader autograde`` of the
+    self-check's student with ``options`` (command-line settings), then ``generate_feedback``.
+    What a failed step logged goes to stderr; the exit is 0, 1 (autograde failed) or
+    ``FEEDBACK_FAILED``."""
+    from nbgrader.apps import NbGraderAPI
+    from nbgrader.apps.baseapp import NbGrader
+
+    app = NbGrader.instance()  # reads nbgrader_config.py as the nbgrader command does
+    app.initialize(list(options))
+    # The API first looks at the exchange, which a self-check has none of, and would log a
+    # critical "Unwritable directory, please contact your instructor" that is not true here.
+    logging.disable(logging.CRITICAL)
+    try:
+        api = NbGraderAPI(app.coursedir, app.authenticator, parent=app)
+    finally:
+        logging.disable(logging.NOTSET)
+    for step, failed in ((api.autograde, 1), (api.generate_feedback, FEEDBACK_FAILED)):
+        result = step(assignment, STUDENT, force=True)
+        if not result["success"]:
+            print(result.get("log", ""), result.get("error", ""), sep="\n", file=sys.stderr)
+            return failed
+    return 0
 
 
 def graded_files(course: Path, assignment: str, student: str) -> tuple[Path, Path]:
@@ -284,8 +319,7 @@ def print_report(report: Report) -> None:
         print(f"feedback: not generated (nbgrader generate_feedback failed: "
               f"{report.feedback_error or 'no reason given'}); the scores above stand")
     else:
-        print(f"feedback (a copy in a temporary course; your notebook is unchanged): "
-              f"{report.feedback}")
+        print(f"feedback (a temporary copy; your notebook is unchanged): {report.feedback}")
 
 
 def grade_class(args: argparse.Namespace) -> int:
@@ -344,12 +378,27 @@ def main(argv: list[str] | None = None) -> int:
 
     workdir = Path(tempfile.mkdtemp(prefix="rlcourse-check-"))
     try:
-        report = grade(args.notebook.resolve(), workdir)
+        report = keep_only_the_feedback(grade(args.notebook.resolve(), workdir), workdir)
     except CheckError as error:
         print(f"rlcourse check: {error}", file=sys.stderr)
         return 2
+    finally:  # what is left: the feedback page, or nothing
+        shutil.rmtree(workdir / "course", ignore_errors=True)
+        if not any(workdir.iterdir()):
+            workdir.rmdir()
     print_report(report)
     return 0 if report.score == report.max_score else 1
+
+
+def keep_only_the_feedback(report: Report, workdir: Path) -> Report:
+    """The report, its feedback page moved out of the temporary course (which is then deleted:
+    a copy of the instructor's source and a gradebook per check would pile up in the temporary
+    folder) to ``workdir``, the one file a check leaves behind."""
+    if report.feedback is None:
+        return report
+    kept = workdir / report.feedback.name
+    report.feedback.replace(kept)
+    return replace(report, feedback=kept)
 
 
 if __name__ == "__main__":
