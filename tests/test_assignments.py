@@ -1,10 +1,15 @@
 """The autograder round trip of every assignment, with the real nbgrader and a real gradebook.
 
-In a temporary copy of the course: regenerating the release must reproduce the committed
-``exercises/`` (stale exercises fail); the solution notebook, submitted as a student, autogrades to
-full marks; the untouched release autogrades to 0, every test cell failing cleanly (the learner's
-``NotImplementedError``, not a crash or a timeout); and ``rlcourse check`` gives the instructor's
-score for both.
+Both notebooks of each assignment go through ``rlcourse check`` as a learner runs it (the
+course's nbgrader config, the real ``generate_assignment``, ``autograde`` and
+``generate_feedback``, a real gradebook), with a cache of its own so that the assignment is
+generated afresh in this run: the regenerated release must reproduce the committed
+``exercises/`` (stale exercises fail); the solution autogrades to full marks; the untouched
+release autogrades to 0, every test cell failing cleanly (the learner's ``NotImplementedError``,
+not a crash or a timeout); and the report the self-check prints gives the score the source's
+points set. The self-check's autograde is the instructor's command with the instructor's config,
+so it is graded once here; the instructor's class commands are checked against the same scores
+computed from the source in ``test_submissions.py`` (the class and a batch per assignment).
 """
 
 from __future__ import annotations
@@ -17,46 +22,53 @@ from pathlib import Path
 
 import nbformat
 import pytest
-from course import nbgrader  # the real nbgrader command, with `alembic` on its PATH
 from IPython.core.inputtransformer2 import TransformerManager
 from nbgrader.api import Gradebook
+from submissions import Assignment
 
 from rlcourse.grader import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 ASSIGNMENTS = sorted(p.parent.name for p in ROOT.glob("solutions/*/*.ipynb"))
-STUDENTS = {"solution": "solutions", "blank": "exercises"}  # student id -> where its notebook is
+STUDENTS = {"solution": "solutions", "blank": "exercises"}  # notebook -> where it is
 
 
 def notebook_json(path: Path) -> dict:
     return json.loads(path.read_text(encoding="utf-8"))
 
 
+def gradebook_rows(course: Path, assignment: str) -> tuple[tuple[float, float], list[dict]]:
+    """(score, max score) of the self-check's student in ``course``, and one row per grade."""
+    with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
+        submission = gradebook.find_submission(assignment, cli.STUDENT)
+        # Code grade cells are tests (autograded); markdown ones are written answers, graded
+        # by hand (`grade` and `solution` both set).
+        grades = [{"name": g.name, "manual": g.cell.cell_type == "markdown", "auto": g.auto_score,
+                   "score": g.score, "max": g.max_score, "pending": g.needs_manual_grade}
+                  for nb in submission.notebooks for g in nb.grades]
+        return (submission.score, submission.max_score), grades
+
+
 @pytest.fixture(scope="module")
 def graded(request, tmp_path_factory) -> dict:
-    """A course copy in which both students' notebooks of one assignment were autograded."""
+    """The solution and the untouched release of one assignment, each graded by the self-check
+    (``cli.grade``) in a fresh cache, with the learner's file as it was before."""
     assignment = request.param
-    course = tmp_path_factory.mktemp(f"course-{assignment}")
-    shutil.copy(ROOT / "nbgrader_config.py", course)
-    shutil.copytree(ROOT / "solutions" / assignment, course / "solutions" / assignment)
-    nbgrader("generate_assignment", assignment, "--force", cwd=course)
-    for student, folder in STUDENTS.items():
-        target = course / "submitted" / student / assignment
-        target.mkdir(parents=True)
-        shutil.copy(ROOT / folder / assignment / f"{assignment}.ipynb", target)
-    nbgrader("autograde", assignment, "--force", cwd=course)
-    scores, grades = {}, {}
-    with Gradebook(f"sqlite:///{course / 'gradebook.db'}") as gradebook:
-        for student in STUDENTS:
-            submission = gradebook.find_submission(assignment, student)
-            scores[student] = (submission.score, submission.max_score)
-            # Code grade cells are tests (autograded); markdown ones are written answers, graded
-            # by hand (`grade` and `solution` both set).
-            grades[student] = [
-                {"name": g.name, "manual": g.cell.cell_type == "markdown", "auto": g.auto_score,
-                 "score": g.score, "max": g.max_score, "pending": g.needs_manual_grade}
-                for nb in submission.notebooks for g in nb.grades]
-    return {"assignment": assignment, "course": course, "scores": scores, "grades": grades}
+    work = tmp_path_factory.mktemp(f"check-{assignment}")
+    result = {"assignment": assignment, "scores": {}, "grades": {}, "reports": {},
+              "courses": {}, "unchanged": {}}
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("XDG_CACHE_HOME", str(work / "cache"))  # generated here, not reused
+        result["prepared"] = cli.prepared_course(ROOT, assignment)
+        for student, folder in STUDENTS.items():
+            notebook = ROOT / folder / assignment / f"{assignment}.ipynb"
+            before = notebook.read_bytes()
+            result["reports"][student] = cli.grade(notebook, work / student)
+            result["unchanged"][student] = notebook.read_bytes() == before
+            course = result["courses"][student] = work / student / "course"
+            result["scores"][student], result["grades"][student] = gradebook_rows(course,
+                                                                                  assignment)
+    return result
 
 
 def per_assignment(assignments: list[str]) -> list:
@@ -68,7 +80,7 @@ def per_assignment(assignments: list[str]) -> list:
 @pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
 def test_release_is_generated_from_the_source(graded):
     a = graded["assignment"]
-    regenerated = graded["course"] / "exercises" / a / f"{a}.ipynb"
+    regenerated = graded["prepared"] / "exercises" / a / f"{a}.ipynb"
     committed = ROOT / "exercises" / a / f"{a}.ipynb"
     assert committed.is_file(), f"exercises/{a}/{a}.ipynb is missing: run `make exercises`"
     assert notebook_json(regenerated) == notebook_json(committed), (
@@ -92,7 +104,7 @@ def test_solution_gets_full_marks(graded):
                    and (g["auto"] is not None or not g["pending"] or g["score"] != 0)]
     assert not not_pending, f"{a}: written answers not pending for manual grading: {not_pending}"
     assert score == sum(g["max"] for g in tests), f"{a}: the solution scored {score}"
-    assert max_score == sum(g["max"] for g in grades)
+    assert max_score == sum(g["max"] for g in grades) == Assignment(a).max_score
 
 
 @pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
@@ -100,7 +112,7 @@ def test_untouched_release_scores_zero_and_fails_cleanly(graded):
     a = graded["assignment"]
     score, max_score = graded["scores"]["blank"]
     assert (score, max_score > 0) == (0, True), f"{a}: the untouched release scored {score}"
-    autograded = nbformat.read(graded["course"] / "autograded" / "blank" / a / f"{a}.ipynb", 4)
+    autograded = nbformat.read(cli.graded_files(graded["courses"]["blank"], a, cli.STUDENT)[0], 4)
     test_cells = [c for c in autograded.cells if c.cell_type == "code"
                   and c.metadata.get("nbgrader", {}).get("grade")]
     assert test_cells
@@ -119,19 +131,19 @@ def test_untouched_release_scores_zero_and_fails_cleanly(graded):
 
 @pytest.mark.parametrize("graded", per_assignment(ASSIGNMENTS), indirect=True)
 @pytest.mark.parametrize("student", STUDENTS)
-def test_self_check_gives_the_instructors_score(graded, student, tmp_path):
+def test_self_check_reports_the_score_the_source_sets(graded, student):
     a = graded["assignment"]
-    notebook = ROOT / STUDENTS[student] / a / f"{a}.ipynb"
-    before = notebook.read_bytes()
-    report = cli.grade(notebook, tmp_path)
-    # Written answers wait for the instructor: the self-check lists them apart and they count 0
-    # of their points in the gradebook until graded by hand.
-    score, max_score = graded["scores"][student]
-    assert (report.score, report.max_score + report.manual_points) == (score, max_score)
+    report, source = graded["reports"][student], Assignment(a)
+    # Every test's points for the solution, none for the release; written answers wait for the
+    # instructor: the self-check lists them apart and they count 0 of their points until then.
+    expected = source.expected() if student == "solution" else 0
+    assert (report.score, report.max_score + report.manual_points) == (
+        expected, source.max_score) == graded["scores"][student]
     pending = {g["name"] for g in graded["grades"][student] if g["pending"]}
     assert {r.grade_id for r in report.rows if r.manual} == pending
+    assert [r.grade_id for r in report.rows] == [g["name"] for g in graded["grades"][student]]
     assert report.feedback.is_file()
-    assert notebook.read_bytes() == before, "the self-check changed the learner's file"
+    assert graded["unchanged"][student], "the self-check changed the learner's file"
 
 
 def test_self_check_generates_an_assignment_once_per_version_of_its_source(tmp_path,

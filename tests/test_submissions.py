@@ -14,7 +14,9 @@ reads the same report from it (``cli.read_report``). So a case is graded once, i
 the self-check does something with it that the class does not (``corpus``): refuse a file,
 recognise another assignment, keep the learner's own file name, grade with settings of its own.
 The self-check itself runs on every assignment: here a refused file (``SELF_CHECK_SUBSET``), in
-``test_assignments.py`` the solution and the untouched release, against the instructor's score.
+``test_assignments.py`` the solution and the untouched release (graded there by the self-check
+alone, against the score their source sets, which the class and the batches here check the
+instructor's commands against).
 
 Solution cells get 15 s here instead of 60 (``SETTINGS``) so that the infinite-loop cases end
 sooner; test cells keep the course's 120 s. It takes minutes of autograding (`make test` runs it;
