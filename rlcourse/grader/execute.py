@@ -17,6 +17,7 @@ the next student. The grader's own process gets limits too (memory, file size), 
 
 from __future__ import annotations
 
+import asyncio
 import json
 import time
 from typing import Any
@@ -43,6 +44,7 @@ GRADING = "_rlcourse_grading"  # the name rlcourse.grading has in the grader's h
 RECORD = f"import rlcourse.grading as {GRADING}\n{GRADING}.record_for_grader()"
 KEY = "rlcourse"  # resources[KEY]: what the learner's kernel handed over, and why not
 IOPUB_SECONDS = 60  # how long a cell's outputs may trail its reply (a kernel interrupted: 4)
+DISCONNECT_POLL_SECONDS = 0.2  # how often a cell waiting for outputs looks for a lost connection
 
 EXPLAIN = {
     "SystemExit": "your code called sys.exit() (or exit()/quit()), which would stop the "
@@ -185,6 +187,21 @@ class GuardedExecute(Execute):
         return kc
 
     start_new_kernel_client = run_sync(async_start_new_kernel_client)
+
+    async def _async_poll_output_msg(self, parent_msg_id: str, cell: NotebookNode,
+                                     cell_index: int) -> None:
+        """nbclient's wait for a cell's outputs, which also ends once ZeroMQ has dropped the
+        connection for good (a message over the size limit): nothing more will arrive, and
+        nbclient would go on waiting ``IOPUB_SECONDS`` past the reply. ``_run`` says why."""
+        outputs = asyncio.ensure_future(
+            super()._async_poll_output_msg(parent_msg_id, cell, cell_index))
+        try:
+            while not self._disconnects.poll(0):
+                done, _ = await asyncio.wait([outputs], timeout=DISCONNECT_POLL_SECONDS)
+                if done:
+                    return outputs.result()
+        finally:
+            outputs.cancel()  # a no-op once it is done
 
     async def _async_cleanup_kernel(self) -> None:
         if getattr(self, "_disconnects", None) is not None:  # before the context goes
