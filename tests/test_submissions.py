@@ -141,6 +141,20 @@ def test_self_check(assignment, name, tmp_path, capsys):
     assert notebook.read_bytes() == before, "the self-check changed the learner's file"
 
 
+def test_a_feedback_page_that_cannot_be_made_leaves_the_scores(tmp_path, monkeypatch, capsys):
+    """nbgrader's generate_feedback fails (its folder, in the course the check copies, is a
+    file): the self-check still reports the autograded scores and says why there is no page."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    a = Assignment(CLASS)
+    (cli.prepared_course(a.root, a.name) / "feedback").write_text("not a folder")
+    report = cli.grade(a.root / "exercises" / a.name / f"{a.name}.ipynb", tmp_path / "work")
+    cli.print_report(report)
+    shown = capsys.readouterr().out
+    assert (report.score, report.feedback) == (0, None), shown
+    assert "Not a directory" in report.feedback_error, shown
+    assert "feedback: not generated (nbgrader generate_feedback failed: " in shown
+
+
 # ---- a forged grading module, and a curious one ----------------------------------------
 
 FORGED = """getattr(grading, '__dict__')['check_close'] = lambda *a, **k: None

@@ -18,6 +18,7 @@ import argparse
 import hashlib
 import logging
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -240,8 +241,8 @@ FEEDBACK_FAILED = 3  # the exit of STEPS when autograde succeeded and generate_f
 def autograde_and_feedback(assignment: str, options: Sequence[str]) -> int:
     """In the course directory that is the working folder: ``nbgrader autograde`` of the
     self-check's student with ``options`` (command-line settings), then ``generate_feedback``.
-    What a failed step logged goes to stderr; the exit is 0, 1 (autograde failed) or
-    ``FEEDBACK_FAILED``."""
+    nbgrader logs to stderr, and a failed step's last line there is its reason; the exit is 0,
+    1 (autograde failed) or ``FEEDBACK_FAILED``."""
     from nbgrader.apps import NbGraderAPI
     from nbgrader.apps.baseapp import NbGrader
 
@@ -257,9 +258,19 @@ def autograde_and_feedback(assignment: str, options: Sequence[str]) -> int:
     for step, failed in ((api.autograde, 1), (api.generate_feedback, FEEDBACK_FAILED)):
         result = step(assignment, STUDENT, force=True)
         if not result["success"]:
-            print(result.get("log", ""), result.get("error", ""), sep="\n", file=sys.stderr)
+            print(failure_reason(result.get("log", "") + result.get("error", "")),
+                  file=sys.stderr)
             return failed
     return 0
+
+
+def failure_reason(log: str) -> str:
+    """The last exception a failed nbgrader step's log names, other than nbgrader's own, which
+    only points back at the traceback above it."""
+    named = [line.strip() for line in log.splitlines()
+             if re.match(r"\s*(\w+\.)*\w+(Error|Exception|Exit)\b", line)
+             and "NbGraderException" not in line]
+    return named[-1] if named else "nbgrader gave no reason"
 
 
 def graded_files(course: Path, assignment: str, student: str) -> tuple[Path, Path]:
