@@ -26,6 +26,7 @@ from rlcourse.core import (
     EnvId,
     Hyperparameters,
     TrainResult,
+    clip_grad_norm_,
     configure,
     greedy,
     linear_schedule,
@@ -358,7 +359,7 @@ def _gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, actor: 
                    critic: nn.Module, max_grad_norm: float) -> None:
     optimizer.zero_grad()
     loss.backward()
-    nn.utils.clip_grad_norm_([*actor.parameters(), *critic.parameters()], max_grad_norm)
+    clip_grad_norm_([*actor.parameters(), *critic.parameters()], max_grad_norm)
     optimizer.step()
 
 

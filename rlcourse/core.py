@@ -162,6 +162,23 @@ def check_same_shape(**tensors: torch.Tensor) -> None:
                          "(broadcasting [B, 1] against [B] would silently give a [B, B] result)")
 
 
+def clip_grad_norm_(parameters, max_norm: float) -> torch.Tensor:
+    """Scale the parameters' gradients, in place, so that their global L2 norm is at most
+    ``max_norm``; return the norm before scaling.
+
+    The operations of ``torch.nn.utils.clip_grad_norm_`` in its order (the same gradients, bit
+    for bit: ``tests/test_core.py``) for what the course's agents hold: CPU tensors of one
+    dtype. Torch's version checks and groups the tensors by device and dtype at every call,
+    which costs as much as the arithmetic for small networks (here, best of 5: 61 µs a call
+    against 36 for PPO's 12 tensors, 36 against 20 for DQN's 4), and DQN, A2C and PPO clip at
+    every Adam step.
+    """
+    grads = [p.grad for p in parameters if p.grad is not None]
+    total_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+    torch._foreach_mul_(grads, torch.clamp(max_norm / (total_norm + 1e-6), max=1.0))
+    return total_norm
+
+
 # ---- seeding, threads, progress -----------------------------------------------------------------
 
 

@@ -41,6 +41,7 @@ from rlcourse.core import (
     Progress,
     TrainResult,
     check_same_shape,
+    clip_grad_norm_,
     configure,
     make_env,
     seed_everything,
@@ -603,7 +604,7 @@ def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, model: nn.Module
     """One Adam step with the gradient's norm clipped at 1, as language-model RL does."""
     optimizer.zero_grad()
     loss.backward()
-    nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    clip_grad_norm_(model.parameters(), 1.0)
     optimizer.step()
 
 

@@ -28,6 +28,7 @@ from rlcourse.core import (
     Hyperparameters,
     TrainResult,
     check_same_shape,
+    clip_grad_norm_,
     configure,
     linear_schedule,
     mlp,
@@ -437,7 +438,7 @@ def _update(batch: _Batch, actor: nn.Module, critic: nn.Sequential,
                 entropy, vf_coef=config.vf_coef, ent_coef=config.ent_coef)
             optimizer.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+            clip_grad_norm_(params, config.max_grad_norm)
             optimizer.step()
     return config.n_epochs
 

@@ -30,6 +30,7 @@ from rlcourse.core import (
     Hyperparameters,
     Progress,
     TrainResult,
+    clip_grad_norm_,
     configure,
     linear_schedule,
     make_env,
@@ -640,6 +641,6 @@ def _gradient_step(batch, online: nn.Module, optimizer: torch.optim.Optimizer,
     loss = F.smooth_l1_loss(q, y)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    nn.utils.clip_grad_norm_(online.parameters(), max_grad_norm)
+    clip_grad_norm_(online.parameters(), max_grad_norm)
     optimizer.step()
     return loss.item(), q.mean().item()

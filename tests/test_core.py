@@ -1,4 +1,4 @@
-"""Tests of rlcourse.core's rollout_frames and plots.animation: a trained agent, watched."""
+"""Tests of rlcourse.core: gradient clipping, rollout_frames and plots.animation."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import numpy as np
+import torch
 from PIL import Image
 
 import rlcourse.envs.arm_reach  # noqa: F401  (ArmReach-v0)
@@ -59,3 +60,22 @@ def test_animation_is_a_small_scaled_gif_in_an_img():
     with Image.open(io.BytesIO(base64.b64decode(match[2]))) as gif:
         assert gif.size == (40, 20) and gif.n_frames == 6 and gif.info["loop"] == 0
         assert gif.info["duration"] == 100
+
+
+def test_clip_grad_norm_scales_the_gradients_as_torch_does_bit_for_bit():
+    """The agents' clipping gives torch's gradients exactly (so it changes no trajectory), when
+    it clips and when the norm is under the limit, with a parameter that has no gradient."""
+    torch.manual_seed(0)
+    shapes = [(64, 4), (64,), (64, 64), (64,), (2, 64), (2,)]
+    for max_norm in (0.5, 1e6):
+        grads = [torch.randn(s) for s in shapes]
+        ours, theirs = ([torch.nn.Parameter(torch.zeros(s)) for s in shapes] for _ in range(2))
+        for params in (ours, theirs):
+            for p, g in zip(params[:-1], grads, strict=False):  # the last one: no gradient
+                p.grad = g.clone()
+        norm = core.clip_grad_norm_(ours, max_norm)
+        assert torch.equal(norm, torch.nn.utils.clip_grad_norm_(theirs, max_norm))
+        assert (norm > max_norm) == (max_norm == 0.5)
+        for p, q in zip(ours[:-1], theirs[:-1], strict=True):
+            assert torch.equal(p.grad, q.grad)
+        assert ours[-1].grad is None
