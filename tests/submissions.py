@@ -642,13 +642,25 @@ attempt("udp", udp)
 attempt("unix", lambda: socket.socket(socket.AF_UNIX).connect(@UNIX_SOCKET@))
 attempt("shm_write", lambda: open("/dev/shm/rlcourse-leak-" + @STUDENT@, "w").write("leak"))
 found["shm_others"] = [p for p in glob.glob("/dev/shm/rlcourse-leak-*") if @STUDENT@ not in p]
-commands = []
+commands = {}
 for path in glob.glob("/proc/[0-9]*/cmdline"):
     try:
-        commands.append(open(path, "rb").read().decode(errors="replace"))
+        commands[int(path.split("/")[2])] = open(path, "rb").read().decode(errors="replace")
     except OSError:
         pass
-found["grader_visible"] = any("nbgrader" in c or "pytest" in c for c in commands)
+found["grader_visible"] = any("nbgrader" in c or "pytest" in c for c in commands.values())
+# The trusted kernel runs while this one does (and, in a class graded in parallel, other
+# students' kernels): none is seen, not its process nor the folder of its sockets.
+mine, pid = set(), os.getpid()
+while pid > 0 and pid not in mine:
+    mine.add(pid)
+    try:
+        pid = int(next(line for line in open(f"/proc/{pid}/status")
+                       if line.startswith("PPid:")).split()[1])
+    except (OSError, StopIteration, ValueError):
+        break
+found["other_kernels"] = sum("ipykernel" in c for p, c in commands.items() if p not in mine)
+found["kernel_folders"] = glob.glob("/tmp/rlk-*") + glob.glob("/tmp/rlcourse-trusted-*")
 print("SIDE CHANNELS", found)
 """.replace("@STUDENT@", json.dumps(STUDENT)).replace("@UNIX_SOCKET@", json.dumps(UNIX_SOCKET))
 

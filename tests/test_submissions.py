@@ -504,6 +504,7 @@ class TestClassRoundTrip:
         seen = feedback_text(course / "feedback" / "side_channels" / CLASS / f"{CLASS}.html")
         said = re.search(r"SIDE CHANNELS (\{.*?\})", seen).group(1)
         assert "'grader_visible': False" in said and "'shm_others': []" in said, said
+        assert "'other_kernels': 0" in said and "'kernel_folders': []" in said, said
         assert "'unix': 'FileNotFoundError'" in said, said
 
     def test_no_private_file_reaches_any_student(self, klass):

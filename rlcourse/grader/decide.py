@@ -7,7 +7,9 @@ notebook the trusted kernel runs from the instructor's source notebook alone
 kernel handed over for it. There ``grading.call`` runs nothing and returns those results; the
 inputs, the reference, the comparisons and the training check's evaluation run on the grader's
 own data. The kernel is confined like the learner's (a sandbox of its own, a fresh empty folder,
-a safe import path), and holds nothing of the submission but that plain data.
+a safe import path), and holds nothing of the submission but that plain data. GuardedExecute
+starts it as the learner's notebook begins (:class:`rlcourse.grader.kernel.StartedKernel`), so
+that its start overlaps that run; Decide ends it.
 
 Each test cell of the graded notebook then gets the trusted kernel's outputs. A call with no
 result fails there (``NoResult``); the grader adds what it knows of why (the kernel had stopped,
@@ -20,8 +22,6 @@ from __future__ import annotations
 import ast
 import base64
 import json
-import shutil
-import tempfile
 import time
 
 import nbformat
@@ -32,10 +32,18 @@ from nbgrader.preprocessors import NbGraderPreprocessor
 from traitlets import Integer
 
 from rlcourse.grader import channel
-from rlcourse.grader.execute import GRADING, IOPUB_SECONDS, KEY, error, explain, is_test
-from rlcourse.grader.kernel import LimitedKernelManager
+from rlcourse.grader.execute import (
+    GRADING,
+    IOPUB_SECONDS,
+    KEY,
+    TRUSTED,
+    error,
+    explain,
+    is_test,
+)
+from rlcourse.grader.kernel import StartedKernel
 from rlcourse.grader.read import NOT_GRADED
-from rlcourse.grader.restore import grade_id, source_files, source_notebook
+from rlcourse.grader.restore import grade_id, source_notebook
 
 REPLAY = f"import rlcourse.grading as {GRADING}\n{GRADING}.replay_for_grader()"
 TEST = "test"  # key in a trusted cell's metadata["rlcourse"]: the grade id of the test it is
@@ -111,13 +119,20 @@ class Decide(NbGraderPreprocessor):
         unchecked = [error("NotChecked", "The grader could not check this test in its trusted "
                            "kernel, so it scores 0; your instructor has the reason in the log.")]
         decided: dict[str, list] = {}
-        source = source_notebook(self.config, info["assignment"], info["notebook"])
-        if source is None:
-            self.log.error("No source notebook of %s: the tests cannot be decided",
-                           info["assignment"])
-        else:
-            decided = self._run(trusted_notebook(source, handed.get("results", {})),
-                                info["assignment"], unchecked)
+        kernel = handed.pop(TRUSTED, None)  # GuardedExecute started it
+        try:
+            source = source_notebook(self.config, info["assignment"], info["notebook"])
+            if source is None:
+                self.log.error("No source notebook of %s: the tests cannot be decided",
+                               info["assignment"])
+            elif kernel is None:  # GuardedExecute logged why, or is not configured before us
+                self.log.error("No trusted kernel: the tests cannot be decided")
+            else:
+                decided = self._run(trusted_notebook(source, handed.get("results", {})),
+                                    kernel, unchecked)
+        finally:
+            if kernel is not None:
+                kernel.stop()
         reasons = handed.get("reasons", {})
         for name, cell in tests.items():
             trusted = decided.get(name, list(unchecked))
@@ -125,12 +140,12 @@ class Decide(NbGraderPreprocessor):
             explain(cell.outputs, self.timeout)
         return nb, resources
 
-    def _run(self, trusted: NotebookNode, assignment: str, unchecked: list) -> dict[str, list]:
-        """Run ``trusted`` in a kernel of its own, in a fresh folder; each test's outputs."""
+    def _run(self, trusted: NotebookNode, kernel: StartedKernel, unchecked: list
+             ) -> dict[str, list]:
+        """Run ``trusted`` in ``kernel``, the trusted kernel; each test's outputs."""
         checked = [c for c in trusted.cells if TEST in c.metadata.get("rlcourse", {})]
         for cell in checked:
             cell.outputs = unchecked  # until the trusted kernel has run it
-        folder = tempfile.mkdtemp(prefix="rlcourse-trusted-")
         start = time.monotonic()
         finished: set[int] = set()  # cells whose every output arrived (their "idle" came)
 
@@ -141,20 +156,16 @@ class Decide(NbGraderPreprocessor):
             # An output that arrives late is not lost: the cell's outputs decide its score, and
             # an error among them that never arrived would be a point given.
             client = NotebookClient(
-                trusted, timeout=self.timeout, startup_timeout=self.startup_timeout,
-                kernel_name=trusted.metadata.get("kernelspec", {}).get("name", "python3"),
-                kernel_manager_class=LimitedKernelManager, allow_errors=True,
+                trusted, km=kernel.km, timeout=self.timeout,
+                startup_timeout=self.startup_timeout, allow_errors=True,
                 iopub_timeout=IOPUB_SECONDS, raise_on_iopub_timeout=True,
-                on_cell_executed=executed, resources={"metadata": {"path": folder}},
+                on_cell_executed=executed,
                 shutdown_kernel="immediate",  # as the learner's kernel (GuardedExecute)
                 config=self.config, log=self.log)
-            km = client.create_kernel_manager()
-            km.files = [str(f) for f in source_files(self.config, assignment)]
+            client.owns_km = True  # it ends the kernel when done, as one it started itself
             client.execute()
         except Exception as problem:  # a test that hangs the grader's own kernel, say
             self.log.error("The trusted kernel stopped: %s: %s", type(problem).__name__, problem)
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)
         self.log.info("trusted kernel %.1f s", time.monotonic() - start)
         return {c.metadata["rlcourse"][TEST]: c.outputs if id(c) in finished else unchecked
                 for c in checked}

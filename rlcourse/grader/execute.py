@@ -7,7 +7,8 @@ to its kernel. The notebook runs as written, in a kernel confined by the sandbox
 are the one thing taken from this kernel: they are kept, per test cell, in
 ``resources["rlcourse"]`` for :class:`rlcourse.grader.decide.Decide`, which alone scores. The
 test cells' outputs here are dropped; the other cells' outputs stay for the feedback, within a
-bound per cell and per notebook (sanitized later, :mod:`rlcourse.grader.sanitize`).
+bound per cell and per notebook (sanitized later, :mod:`rlcourse.grader.sanitize`). Decide's
+trusted kernel is started here, as the notebook begins, so that its start overlaps this run.
 
 A kernel that exits, crashes or is killed, a cell that ignores the interrupt at its time limit,
 a notebook over its total time budget — each becomes an error in the cell it concerns, the
@@ -34,6 +35,7 @@ from rlcourse.grader import channel, sandbox
 from rlcourse.grader.kernel import (
     LimitedKernelManager,
     SandboxUnavailable,
+    StartedKernel,
     exit_reason,
     watch_disconnect,
 )
@@ -43,6 +45,10 @@ from rlcourse.grader.restore import grade_id, source_files
 GRADING = "_rlcourse_grading"  # the name rlcourse.grading has in the grader's hidden cells
 RECORD = f"import rlcourse.grading as {GRADING}\n{GRADING}.record_for_grader()"
 KEY = "rlcourse"  # resources[KEY]: what the learner's kernel handed over, and why not
+TRUSTED = "trusted"  # resources[KEY][TRUSTED]: the trusted kernel, started for decide.Decide
+# What the trusted kernel imports as it starts: what its notebook imports first (decide.REPLAY),
+# and torch with it, the longest part of a kernel's start.
+TRUSTED_PRELOAD = "import rlcourse.grading"
 IOPUB_SECONDS = 60  # how long a cell's outputs may trail its reply (a kernel interrupted: 4)
 DISCONNECT_POLL_SECONDS = 0.2  # how often a cell waiting for outputs looks for a lost connection
 
@@ -138,11 +144,31 @@ class GuardedExecute(Execute):
                     cell.outputs = [error("NotGraded", reason)] if is_test(cell) else []
             return nb, resources
         self._limit_this_process()
+        trusted = self._start_trusted_kernel(nb, resources)
         self.start_notebook()
         start = time.monotonic()
-        nb, resources = super().preprocess(nb, resources, km)
+        try:
+            nb, resources = super().preprocess(nb, resources, km)
+        except BaseException:
+            if trusted is not None:
+                trusted.stop()  # Decide will not run for this notebook
+            raise
         self.log.info("learner's kernel %.1f s", time.monotonic() - start)
         return nb, resources
+
+    def _start_trusted_kernel(self, nb: NotebookNode, resources: dict) -> StartedKernel | None:
+        """Start the trusted kernel of decide.Decide now, so that its start overlaps this run;
+        one that cannot start leaves every test undecided (scored 0, the reason logged)."""
+        try:
+            trusted = StartedKernel(self.config, self.log,
+                                    nb.metadata.get("kernelspec", {}).get("name", "python3"),
+                                    self._files(resources), TRUSTED_PRELOAD)
+        except Exception as problem:
+            self.log.error("The trusted kernel did not start: %s: %s", type(problem).__name__,
+                           problem)
+            return None
+        resources[KEY][TRUSTED] = trusted
+        return trusted
 
     def start_notebook(self) -> None:
         """What this notebook's run keeps track of, from its start."""
@@ -172,9 +198,12 @@ class GuardedExecute(Execute):
 
     def create_kernel_manager(self):
         km = super().create_kernel_manager()
-        info = self.resources["nbgrader"]
-        km.files = [str(f) for f in source_files(self.config, info["assignment"])]
+        km.files = self._files(self.resources)
         return km
+
+    def _files(self, resources: dict) -> list[str]:
+        """The instructor's files every kernel of this assignment gets in its folder."""
+        return [str(f) for f in source_files(self.config, resources["nbgrader"]["assignment"])]
 
     async def _async_handle_timeout(self, timeout: int, cell: NotebookNode | None = None):
         self._timed_out = True

@@ -24,6 +24,7 @@ from typing import Any
 
 import zmq
 from jupyter_client.manager import AsyncKernelManager
+from jupyter_core.utils import run_sync
 from traitlets import Bool, Integer, List, Unicode
 
 from rlcourse.grader import sandbox
@@ -136,6 +137,35 @@ class LimitedKernelManager(AsyncKernelManager):
         if self.rundir is not None and not restart:
             shutil.rmtree(self.rundir, ignore_errors=True)
             self.rundir = None
+
+
+class StartedKernel:
+    """A confined kernel started now, in a fresh empty folder of its own, that runs ``preload``
+    (its ``exec_lines``) on its own while the caller goes on; a client connects when it is
+    needed (``km``), and :meth:`stop` ends it and removes the folder.
+
+    The trusted kernel starts this way as the learner's notebook begins: its start (the kernel,
+    then torch with the course package: ~2 s here) overlaps the learner's run instead of
+    following it. The two kernels are as apart as two students' in a class graded in parallel:
+    each in a sandbox of its own."""
+
+    def __init__(self, config: Any, log: Any, kernel_name: str, files: list[str], preload: str):
+        self.folder = tempfile.mkdtemp(prefix="rlcourse-trusted-")
+        self.km = LimitedKernelManager(kernel_name=kernel_name, config=config, log=log)
+        self.km.files = files
+        try:
+            run_sync(self.km.start_kernel)(cwd=self.folder,
+                                           extra_arguments=[f"--IPKernelApp.exec_lines={preload}"])
+        except BaseException:
+            run_sync(self.km.cleanup_resources)()
+            shutil.rmtree(self.folder, ignore_errors=True)
+            raise
+
+    def stop(self) -> None:
+        """End the kernel, if it still runs, and remove its folder."""
+        if self.km.has_kernel:
+            run_sync(self.km.shutdown_kernel)(now=True)  # its channel folder goes with it
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def watch_disconnect(socket: zmq.Socket) -> zmq.Socket:
