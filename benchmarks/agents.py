@@ -427,7 +427,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def merged_with(saved: dict[str, Any], results: dict[str, Any], tasks: list[str], *,
                 keep_env_rates: bool) -> dict[str, Any]:
     """``results`` (about to be filled with ``tasks``) starting from the saved runs of every
-    other task; the command line says both runs, the table keeps the saved order of tasks."""
+    other task; the command line says both runs (``main`` puts the tasks in ``TASKS``' order)."""
     kept = {k: v for k, v in saved["tasks"].items() if k not in tasks}
     return {**results,
             "machine": {**results["machine"], "command": f"{saved['machine']['command']}` and "
@@ -435,6 +435,13 @@ def merged_with(saved: dict[str, Any], results: dict[str, Any], tasks: list[str]
             "options": {**results["options"], "tasks": [*kept, *tasks]},
             "tasks": kept, "runs": [r for r in saved["runs"] if r["task"] in kept],
             "env_rates": saved.get("env_rates", []) if keep_env_rates else []}
+
+
+def in_task_order(results: dict[str, Any]) -> None:
+    """Put the tasks of ``results`` in the order ``TASKS`` defines them, in place: a merged run
+    (``--merge``) adds the tasks it ran after the ones it kept."""
+    results["tasks"] = {k: results["tasks"][k] for k in TASKS if k in results["tasks"]}
+    results["options"]["tasks"] = list(results["tasks"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -491,6 +498,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{i}/{len(jobs)}] {task.title}, {report.LIBRARY_NAMES[lib]}, seed {seed}: "
               + _describe(run, task), flush=True)
 
+    in_task_order(results)
     print()
     print(report.agents_markdown(results))
     path = report.save(results, "agents", args.results)

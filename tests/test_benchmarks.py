@@ -321,3 +321,11 @@ def test_merge_keeps_the_saved_runs_of_the_tasks_not_run_again():
     assert merged["env_rates"] == saved["env_rates"]
     assert "--tasks sac" in merged["machine"]["command"]
     assert agents.merged_with(saved, fresh, ["sac"], keep_env_rates=False)["env_rates"] == []
+
+
+def test_a_merged_run_lists_its_tasks_in_the_order_they_are_defined():
+    results = {"options": {"tasks": ["sac_64", "ppo", "a2c"]},
+               "tasks": {"sac_64": {"t": 1}, "ppo": {"t": 2}, "a2c": {"t": 3}}}
+    agents.in_task_order(results)
+    assert list(results["tasks"]) == results["options"]["tasks"] == ["ppo", "a2c", "sac_64"]
+    assert results["tasks"]["ppo"] == {"t": 2}
