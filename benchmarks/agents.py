@@ -427,11 +427,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def merged_with(saved: dict[str, Any], results: dict[str, Any], tasks: list[str], *,
                 keep_env_rates: bool) -> dict[str, Any]:
     """``results`` (about to be filled with ``tasks``) starting from the saved runs of every
-    other task; the command line says both runs (``main`` puts the tasks in ``TASKS``' order)."""
+    other task; the command line says both runs, and when the kept ones were measured
+    (``main`` puts the tasks in ``TASKS``' order)."""
     kept = {k: v for k, v in saved["tasks"].items() if k not in tasks}
     return {**results,
-            "machine": {**results["machine"], "command": f"{saved['machine']['command']}` and "
-                                                        f"`{results['machine']['command']}"},
+            "machine": {**results["machine"],
+                        "command": f"{saved['machine']['command']}` (its runs kept: measured "
+                                   f"{saved['machine']['date']}, commit "
+                                   f"{saved['machine'].get('commit')}) and "
+                                   f"`{results['machine']['command']}"},
             "options": {**results["options"], "tasks": [*kept, *tasks]},
             "tasks": kept, "runs": [r for r in saved["runs"] if r["task"] in kept],
             "env_rates": saved.get("env_rates", []) if keep_env_rates else []}

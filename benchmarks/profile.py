@@ -20,6 +20,15 @@ from benchmarks import report
 from benchmarks.agents import spawn
 
 
+def missed_targets(summary: dict[str, dict]) -> list[str]:
+    """The tasks of ``report.summarize_agents``' summary whose target was missed. A task between
+    different networks has no verdict to miss (its ratio measures the networks as much as the
+    code): it is not profiled."""
+    return [name for name, entry in summary.items()
+            if entry.get("verdict") and entry["verdict"]["like_for_like"]
+            and not entry["verdict"]["met"]]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.profile",
                                      description=__doc__.splitlines()[0])
@@ -32,8 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no saved results in {args.results}: run python -m benchmarks first")
 
     summary = report.summarize_agents(results)
-    missed = [name for name, entry in summary.items()
-              if entry.get("verdict") and not entry["verdict"]["met"]]
+    missed = missed_targets(summary)
     results["profiles"] = []
     for name in missed:
         task = results["tasks"][name]

@@ -309,7 +309,8 @@ def test_a_profiled_run_lists_where_its_time_went():
 
 
 def test_merge_keeps_the_saved_runs_of_the_tasks_not_run_again():
-    saved = {"machine": {"command": "python -m benchmarks"}, "seeds": [0, 1, 2],
+    saved = {"machine": {"command": "python -m benchmarks", "date": "2026-12-18 09:57 UTC",
+                         "commit": "500d5b9"}, "seeds": [0, 1, 2],
              "options": {"tasks": ["ppo", "sac"]}, "tasks": {"ppo": {"t": 1}, "sac": {"t": 2}},
              "runs": [{"task": "ppo", "seed": 0}, {"task": "sac", "seed": 0}],
              "env_rates": [{"env_id": "CartPole-v1"}]}
@@ -320,6 +321,7 @@ def test_merge_keeps_the_saved_runs_of_the_tasks_not_run_again():
     assert merged["options"]["tasks"] == ["ppo", "sac"]
     assert merged["env_rates"] == saved["env_rates"]
     assert "--tasks sac" in merged["machine"]["command"]
+    assert "measured 2026-12-18 09:57 UTC, commit 500d5b9" in merged["machine"]["command"]
     assert agents.merged_with(saved, fresh, ["sac"], keep_env_rates=False)["env_rates"] == []
 
 
@@ -329,3 +331,14 @@ def test_a_merged_run_lists_its_tasks_in_the_order_they_are_defined():
     agents.in_task_order(results)
     assert list(results["tasks"]) == results["options"]["tasks"] == ["ppo", "a2c", "sac_64"]
     assert results["tasks"]["ppo"] == {"t": 2}
+
+
+def test_only_a_missed_target_between_equal_networks_is_profiled():
+    from benchmarks import profile
+
+    def entry(met, like_for_like=True):
+        return {"verdict": {"met": met, "like_for_like": like_for_like}}
+
+    summary = {"ppo": entry(False), "a2c": entry(True), "sac": entry(False, like_for_like=False),
+               "sac_64": entry(False), "dqn": {}}
+    assert profile.missed_targets(summary) == ["ppo", "sac_64"]
