@@ -71,7 +71,7 @@ def test_clip_grad_norm_scales_the_gradients_as_torch_does_bit_for_bit():
         grads = [torch.randn(s) for s in shapes]
         ours, theirs = ([torch.nn.Parameter(torch.zeros(s)) for s in shapes] for _ in range(2))
         for params in (ours, theirs):
-            for p, g in zip(params[:-1], grads, strict=False):  # the last one: no gradient
+            for p, g in zip(params[:-1], grads[:-1], strict=True):  # the last one: no gradient
                 p.grad = g.clone()
         norm = core.clip_grad_norm_(ours, max_norm)
         assert torch.equal(norm, torch.nn.utils.clip_grad_norm_(theirs, max_norm))
