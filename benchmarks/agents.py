@@ -430,11 +430,11 @@ def merged_with(saved: dict[str, Any], results: dict[str, Any], tasks: list[str]
     other task; the command line says both runs, and when the kept ones were measured
     (``main`` puts the tasks in ``TASKS``' order)."""
     kept = {k: v for k, v in saved["tasks"].items() if k not in tasks}
+    before = saved["machine"]
+    when = before["date"] + (f", commit {before['commit']}" if before.get("commit") else "")
     return {**results,
             "machine": {**results["machine"],
-                        "command": f"{saved['machine']['command']}` (its runs kept: measured "
-                                   f"{saved['machine']['date']}, commit "
-                                   f"{saved['machine'].get('commit')}) and "
+                        "command": f"{before['command']}` (its runs kept: measured {when}) and "
                                    f"`{results['machine']['command']}"},
             "options": {**results["options"], "tasks": [*kept, *tasks]},
             "tasks": kept, "runs": [r for r in saved["runs"] if r["task"] in kept],

@@ -323,6 +323,9 @@ def test_merge_keeps_the_saved_runs_of_the_tasks_not_run_again():
     assert "--tasks sac" in merged["machine"]["command"]
     assert "measured 2026-12-18 09:57 UTC, commit 500d5b9" in merged["machine"]["command"]
     assert agents.merged_with(saved, fresh, ["sac"], keep_env_rates=False)["env_rates"] == []
+    saved["machine"]["commit"] = None  # measured outside a git checkout
+    assert "(its runs kept: measured 2026-12-18 09:57 UTC) and" in agents.merged_with(
+        saved, fresh, ["sac"], keep_env_rates=True)["machine"]["command"]
 
 
 def test_a_merged_run_lists_its_tasks_in_the_order_they_are_defined():
