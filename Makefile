@@ -76,7 +76,7 @@ bench-course: $(BIN)/.installed
 	$(BIN)/python -m benchmarks.course $(BENCH_ARGS)
 
 # bench-grading: a class (the solution handed in by 6 students) graded by `rlcourse grade` with 1
-# and with 2 workers, every assignment: notebooks per minute.
+# and with 2 workers, 3 times each in turn, every assignment: notebooks per minute.
 bench-grading: $(BIN)/.installed
 	$(BIN)/python -m benchmarks.grading $(BENCH_ARGS)
 

@@ -7,8 +7,11 @@ For each assignment, a temporary nbgrader course: the source released (``generat
 the solution handed in by every student; then, for each number of workers, a fresh copy of that
 course graded by ``rlcourse.grader.batch.grade`` (``autograde`` and ``generate_feedback`` of
 every partition, processes and kernels started included), timed as a whole. Throughput is
-notebooks graded per minute of wall time. Every student must get every autograded point, or the
-run counts as failed. Results: benchmarks/results/grading.json and the speed appendix.
+notebooks graded per minute of wall time. Each number of workers is timed ``--repeats`` times,
+in turn with the other (1, 2, then 2, 1, …): this machine's speed drifts by a third within
+minutes, and a drift between two single runs would pass for a speed-up or hide one. Every
+student must get every autograded point, or the run counts as failed. Results:
+benchmarks/results/grading.json and the speed appendix.
 """
 
 from __future__ import annotations
@@ -70,11 +73,20 @@ def measure(assignment: str, base: Path, workers: int, timeout: float) -> dict[s
     return row
 
 
+def in_turn(workers: tuple[int, ...], repeats: int) -> list[tuple[int, int]]:
+    """(repeat, workers) in the order they are timed: every number of workers once per repeat,
+    the order reversed every other repeat, so that a steady drift of the machine falls on each
+    number of workers alike."""
+    return [(k, w) for k in range(repeats) for w in (workers if k % 2 == 0 else workers[::-1])]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.grading",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--students", type=int, default=6, help="students per class (default 6)")
     parser.add_argument("--assignments", help="comma-separated (default: every one in solutions/)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timed runs of each number of workers, in turn (default 3)")
     parser.add_argument("--timeout", type=float, default=3600, help="seconds per grading run")
     parser.add_argument("--results", type=Path,
                         help="folder for grading.json (default benchmarks/results; for a "
@@ -82,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--appendix", type=Path, help="the page to regenerate (default "
                         "book/appendix_speed.md; for a partial run, one in the results folder)")
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
     assignments = chosen_assignments(parser, args.assignments)
     full = not args.assignments
     if args.results is None:
@@ -96,12 +110,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for a in assignments:
             base = base_course(a, workdir, args.students)
-            for workers in WORKERS:
-                row = measure(a, base, workers, args.timeout)
+            for repeat, workers in in_turn(WORKERS, args.repeats):
+                row = dict(measure(a, base, workers, args.timeout), repeat=repeat)
                 results["rows"].append(row)
                 if not row["ok"]:
-                    results["errors"].append(f"{a}, {workers} workers: {row['error']}")
-                print(f"{a}: {row['students']} notebooks, {workers} worker(s): "
+                    results["errors"].append(f"{a}, {workers} workers, run {repeat + 1}: "
+                                             f"{row['error']}")
+                print(f"{a}: {row['students']} notebooks, {workers} worker(s), run {repeat + 1}: "
                       f"{row['seconds']:.0f} s, {row['per_minute']:.1f} per minute"
                       + ("" if row["ok"] else " (FAILED)"), flush=True)
     finally:

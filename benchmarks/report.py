@@ -339,25 +339,41 @@ def course_markdown(results: dict[str, Any]) -> str:
 
 
 def grading_markdown(results: dict[str, Any]) -> str:
-    """Notebooks graded per minute by ``rlcourse grade`` with each number of workers."""
-    by_assignment: dict[str, dict[int, dict[str, Any]]] = {}
+    """Notebooks graded per minute by ``rlcourse grade`` with each number of workers: the median
+    run of each, and the speed-up as the median of the ratios of runs made back to back (the same
+    ``repeat``), with their range when there are several."""
+    runs: dict[str, dict[int, dict[int, dict[str, Any]]]] = {}  # assignment -> workers -> repeat
     for r in results["rows"]:
-        by_assignment.setdefault(r["assignment"], {})[r["workers"]] = r
+        runs.setdefault(r["assignment"], {}).setdefault(r["workers"], {})[r.get("repeat", 0)] = r
     counts = sorted({r["workers"] for r in results["rows"]})
 
-    def cell(r: dict[str, Any] | None) -> str:
-        if r is None:
+    def cell(by_repeat: dict[int, dict[str, Any]] | None) -> str:
+        if not by_repeat:
             return "—"
-        return (f"{r['per_minute']:.1f} ({r['seconds']:.0f} s)"
-                + ("" if r["ok"] else " (**failed**)"))
+        rows = list(by_repeat.values())
+        ok = [r["seconds"] for r in rows if r["ok"]]
+        if not ok:
+            return "**failed**"
+        seconds = statistics.median(ok)
+        return (f"{rows[0]['students'] / seconds * 60:.1f} ({seconds:.0f} s)"
+                + ("" if len(ok) == len(rows) else " (**failed**)"))
+
+    def speedup(first: dict[int, dict[str, Any]], last: dict[int, dict[str, Any]]) -> str:
+        ratios = sorted(first[k]["seconds"] / last[k]["seconds"] for k in first.keys() & last.keys()
+                        if first[k]["ok"] and last[k]["ok"])
+        if not ratios:
+            return "—"
+        spread = f" ({ratios[0]:.2f}–{ratios[-1]:.2f})" if len(ratios) > 1 else ""
+        return f"{statistics.median(ratios):.2f}×{spread}"
 
     rows = []
-    for a, runs in by_assignment.items():
-        first, last = runs.get(counts[0]), runs.get(counts[-1])
-        speedup = (f"{last['per_minute'] / first['per_minute']:.2f}×"
-                   if first and last and len(counts) > 1 else "—")
-        rows.append([f"`{a}`", str(next(iter(runs.values()))["students"]),
-                     *(cell(runs.get(w)) for w in counts), speedup])
+    for a, by_workers in runs.items():
+        first, last = by_workers.get(counts[0]), by_workers.get(counts[-1])
+        students = next(r["students"] for by_repeat in by_workers.values()
+                        for r in by_repeat.values())
+        rows.append([f"`{a}`", str(students),
+                     *(cell(by_workers.get(w)) for w in counts),
+                     speedup(first, last) if first and last and len(counts) > 1 else "—"])
     head = ["assignment", "notebooks",
             *(f"{w} worker{'s' if w > 1 else ''}: per minute (wall)" for w in counts),
             f"speed-up, {counts[-1]} vs {counts[0]}"]
@@ -521,7 +537,11 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None,
         "partitions side by side (the instructors' guide, \"A class: one machine, and beyond\"). "
         "Each assignment's solution handed in by every student of a class, graded from scratch "
         "(`autograde` and `generate_feedback`, processes and kernels started included) with one "
-        "worker and with two: notebooks per minute of wall time, and the wall time in brackets.",
+        "worker and with two: notebooks per minute of wall time, and the wall time in brackets. "
+        "Each is timed several times, the two numbers of workers in turn (1, 2, then 2, 1, …), so "
+        "that a machine that slows down or speeds up between runs weighs on both: the table gives "
+        "each one's median run, and the speed-up as the median (and range) of the ratios of runs "
+        "made back to back.",
         "",
     ]
     if grading:
