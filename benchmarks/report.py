@@ -378,6 +378,12 @@ def grading_markdown(results: dict[str, Any]) -> str:
             *(f"{w} worker{'s' if w > 1 else ''}: per minute (wall)" for w in counts),
             f"speed-up, {counts[-1]} vs {counts[0]}"]
     text = markdown_table(head, rows)
+    repeats = 1 + max(r.get("repeat", 0) for r in results["rows"])
+    if repeats > 1:
+        text += (f"\n\nEach number of workers was timed {repeats} times, in turn with the other "
+                 "(1, 2, then 2, 1, …), so that a machine that slows down or speeds up between "
+                 "runs weighs on both: each cell is the median run, the speed-up the median (and "
+                 "range) of the ratios of runs made back to back.")
     if results.get("errors"):
         text += "\n\nFailures:\n\n" + "\n".join(map(_failure_item, results["errors"]))
     return text
@@ -537,11 +543,7 @@ def appendix(agents: dict[str, Any] | None, course: dict[str, Any] | None,
         "partitions side by side (the instructors' guide, \"A class: one machine, and beyond\"). "
         "Each assignment's solution handed in by every student of a class, graded from scratch "
         "(`autograde` and `generate_feedback`, processes and kernels started included) with one "
-        "worker and with two: notebooks per minute of wall time, and the wall time in brackets. "
-        "Each is timed several times, the two numbers of workers in turn (1, 2, then 2, 1, …), so "
-        "that a machine that slows down or speeds up between runs weighs on both: the table gives "
-        "each one's median run, and the speed-up as the median (and range) of the ratios of runs "
-        "made back to back.",
+        "worker and with two: notebooks per minute of wall time, and the wall time in brackets.",
         "",
     ]
     if grading:

@@ -248,6 +248,7 @@ def test_appendix_has_both_sections_dated_and_the_commands(tmp_path):
     page = report.write_appendix(tmp_path, tmp_path / "appendix.md").read_text(encoding="utf-8")
     assert "Not measured yet" not in page
     assert "| `ppo`      | 6         | 3.0 (120 s)" in page and "| 1.50×" in page
+    assert "in turn" not in page  # one run each: nothing was repeated
 
 
 def test_a_reduced_run_says_so():
@@ -364,3 +365,4 @@ def test_the_grading_speed_up_pairs_runs_made_back_to_back():
     row = next(line for line in table.splitlines() if "`ppo`" in line)
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells == ["`ppo`", "6", "4.0 (90 s)", "6.0 (60 s) (**failed**)", "1.50× (1.50–1.50)"]
+    assert "Each number of workers was timed 3 times, in turn with the other" in table
