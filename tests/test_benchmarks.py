@@ -355,14 +355,15 @@ def test_grading_runs_alternate_the_number_of_workers():
 
 def test_the_grading_speed_up_pairs_runs_made_back_to_back():
     # The machine is twice as fast in the second pair: paired ratios stay 1.5, and the failed
-    # run of the third pair counts in neither the median nor the ratios.
+    # run of the third pair counts in neither the median nor the ratios. The medians alone
+    # (120 s against 60 s) would make it 2.0.
     runs = [(0, 1, 120.0, True), (0, 2, 80.0, True), (1, 2, 40.0, True), (1, 1, 60.0, True),
-            (2, 1, 90.0, True), (2, 2, 50.0, False)]
+            (2, 1, 150.0, True), (2, 2, 50.0, False)]
     results = {"rows": [{"assignment": "ppo", "repeat": k, "workers": w, "students": 6,
                          "seconds": s, "per_minute": 360 / s, "ok": ok}
                         for k, w, s, ok in runs], "errors": []}
     table = report.grading_markdown(results)
     row = next(line for line in table.splitlines() if "`ppo`" in line)
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells == ["`ppo`", "6", "4.0 (90 s)", "6.0 (60 s) (**failed**)", "1.50× (1.50–1.50)"]
+    assert cells == ["`ppo`", "6", "3.0 (120 s)", "6.0 (60 s) (**failed**)", "1.50× (1.50–1.50)"]
     assert "Each number of workers was timed 3 times, in turn with the other" in table
